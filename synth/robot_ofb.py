@@ -1456,7 +1456,7 @@ KIND = Kind(
     name="robot-reduced-order-ofb",
     summary="reduced-order output feedback for robot manipulators (Zasadzinski et al., ARIs 44-45)",
     backends=("cvxpy", "picos"),
-    parse_spec=parse_spec, synthesize=synthesize, check=check,
+    parse_spec=parse_spec, synthesize=synthesize, check=check, spec_type=RobotOfbSpec,
 )
 
 

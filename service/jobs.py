@@ -8,7 +8,8 @@ values, in order:
 - `StartTask` / `StopTask`: hand a task to the process pool, or stop it there;
 - `Progress`: publish an event on `synth/jobs/<job>/progress` for the jobs named;
 - `Reply` / `ReplyError`: answer one waiting request (its opaque `handle`, a Zenoh query in the
-  server) with a payload or a `ServiceError`.
+  server) with a payload or a `ServiceError`;
+- `Drop`: finalise a request without an answer (its requester is gone).
 
 The server holds one lock around each operation and carries out what it returns; the unit tests
 (`tests/test_jobs.py`) call the operations with a fake clock and read the effects.
@@ -29,13 +30,19 @@ job id
 Rules (each a test in `tests/test_jobs.py`)
 -------------------------------------------
 - `submit` of a digest in flight joins its task (`source` "joined"); otherwise it queues a new
-  task, unless `queue_limit` tasks already wait for a process: then `busy`, with the queue
-  length. Joins are never busy.
+  task, unless `queue_limit` tasks already wait for a process, or `client_share` tasks that the
+  same client started do: then `busy`, with the queue length (and the client's). Joins are
+  never busy. A task counts against the client whose request created it.
 - a job id already used by another task is `bad_request` (field `job`).
 - `expire(now)` answers `deadline` to every waiter whose deadline (`now` at submit +
   `deadline_s`) is at or before `now`; a task left without waiters is stopped.
-- `cancel(job)` answers `cancelled` to that job's waiters; the task is stopped only if no other
-  job waits for it. A job this table does not hold is not found (another worker may hold it).
+- `cancel(job, secret_sha256)` answers `cancelled` to that job's waiters, if the sha256 of the
+  secret sent with the cancel equals the one sent with the request; otherwise nothing changes
+  and the cancel is `forbidden` (a request sent without a secret cannot be cancelled by anyone).
+  The task is stopped only if no other job waits for it. A job this table does not hold is not
+  found (another worker may hold it).
+- `abandon(job)`: the requester of that job is gone; its waiters are dropped without an answer
+  and the task is stopped if nobody else waits for it.
 - `finish` answers every waiter still waiting, once, and forgets the task; a result for a task
   already forgotten (stopped, drained) sends nothing.
 """
@@ -43,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
+import hmac
 import itertools
 from collections.abc import Mapping
 from typing import Any
@@ -78,6 +86,10 @@ class Request:
         Seconds from `now` at submit until the answer is `deadline`.
     args : mapping
         What the solver process needs for a new task (see `service.pool.Task`).
+    client : str
+        Who asks, for the per-client queue share ("" for a requester that names none).
+    cancel_sha256 : str or None
+        The sha256 of the request's cancel secret; None: nobody may cancel it.
     """
     action: str
     digest: str
@@ -87,6 +99,8 @@ class Request:
     reply_key: str
     deadline_s: float
     args: Mapping = dataclasses.field(default_factory=dict)
+    client: str = ""
+    cancel_sha256: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +118,7 @@ class StartTask:
     task_id: str
     action: str
     args: Mapping
+    client: str = ""       # whose request created it (the pool takes clients in turn)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,7 +148,12 @@ class ReplyError:
     error: ServiceError
 
 
-Action = StartTask | StopTask | Progress | Reply | ReplyError
+@dataclasses.dataclass(frozen=True)
+class Drop:
+    handle: Any
+
+
+Action = StartTask | StopTask | Progress | Reply | ReplyError | Drop
 
 
 @dataclasses.dataclass(frozen=True)
@@ -144,6 +164,8 @@ class Cancellation:
     ----------
     found : bool
         Whether this table held the job (if not, the table is unchanged and nothing is sent).
+    forbidden : bool
+        The job is here but the secret was not its secret: the table is unchanged.
     state : str or None
         The task's state at the cancel: ``queued``, ``solving`` or ``verifying``.
     stop : StopTask or None
@@ -155,6 +177,7 @@ class Cancellation:
     state: str | None = None
     stop: StopTask | None = None
     replies: tuple[ReplyError, ...] = ()
+    forbidden: bool = False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -167,6 +190,7 @@ class _Waiter:
     reply_key: str
     deadline: float
     source: str
+    cancel_sha256: str | None = None
     answered: bool = False
 
 
@@ -177,6 +201,7 @@ class _Task:
     digest: str
     problem: str
     waiters: list[_Waiter]
+    client: str = ""
     state: str = ProgressStage.QUEUED
 
     def waiting_jobs(self) -> tuple[str, ...]:
@@ -192,12 +217,18 @@ class JobTable:
         How many tasks may wait for a process; one more distinct task is `busy`.
     worker : str or None
         This worker's id, put in every reply's `ReplyMeta`.
+    client_share : int or None
+        How many queued tasks one client's requests may have created; None: no share (only
+        `queue_limit`).
     """
 
-    def __init__(self, queue_limit: int, worker: str | None = None):
+    def __init__(self, queue_limit: int, worker: str | None = None, client_share: int | None = None):
         if queue_limit < 0:
             raise ValueError(f"queue_limit must be >= 0, got {queue_limit}")
+        if client_share is not None and client_share < 1:
+            raise ValueError(f"client_share must be >= 1, got {client_share}")
         self.queue_limit = queue_limit
+        self.client_share = client_share
         self.worker = worker
         self._by_key: dict[tuple[str, str], _Task] = {}     # (action, digest) -> task
         self._by_id: dict[str, _Task] = {}                  # task id -> task
@@ -205,12 +236,21 @@ class JobTable:
         self._deadlines: list[tuple[float, int, _Waiter, _Task]] = []
         self._sequence = itertools.count()
         self._task_ids = itertools.count(1)
-        self.counters = {"joined": 0, "busy": 0, "deadline": 0, "cancelled": 0}
+        self.counters = {"joined": 0, "busy": 0, "deadline": 0, "cancelled": 0, "abandoned": 0,
+                         "forbidden": 0}
 
     # -- reading -------------------------------------------------------------------------------
     def queue_length(self) -> int:
         """Tasks waiting for a process."""
         return sum(task.state == ProgressStage.QUEUED for task in self._by_id.values())
+
+    def queued_by(self, client: str) -> int:
+        """Tasks waiting for a process that this client's requests created."""
+        return sum(task.state == ProgressStage.QUEUED and task.client == client for task in self._by_id.values())
+
+    def running_count(self) -> int:
+        """Tasks a process is running."""
+        return sum(task.state != ProgressStage.QUEUED for task in self._by_id.values())
 
     def in_flight(self) -> int:
         """Tasks queued or running."""
@@ -259,14 +299,24 @@ class JobTable:
                     ErrorCode.BUSY, f"{queue_length} tasks are waiting for a worker process (limit "
                     f"{self.queue_limit}); retry later", queue_length=queue_length,
                     queue_limit=self.queue_limit))]
+            if self.client_share is not None:
+                own = self.queued_by(request.client)
+                if own >= self.client_share:
+                    self.counters["busy"] += 1
+                    return [ReplyError(request.handle, ServiceError(
+                        ErrorCode.BUSY, f"{own} tasks of this client are waiting for a worker process "
+                        f"(its share of the queue is {self.client_share}); retry later",
+                        queue_length=queue_length, queue_limit=self.queue_limit,
+                        client_queue_length=own, client_share=self.client_share))]
             source = Source.SOLVED
             task = _Task(f"task-{next(self._task_ids)}", request.action, request.digest,
-                         request.problem, [])
+                         request.problem, [], request.client)
             self._by_key[(task.action, task.digest)] = task
             self._by_id[task.task_id] = task
             actions = [Progress((request.job,), ProgressStage.QUEUED, 0, 1),
-                       StartTask(task.task_id, task.action, request.args)]
-        waiter = _Waiter(request.job, request.handle, request.reply_key, now + request.deadline_s, source)
+                       StartTask(task.task_id, task.action, request.args, request.client)]
+        waiter = _Waiter(request.job, request.handle, request.reply_key, now + request.deadline_s, source,
+                         request.cancel_sha256)
         task.waiters.append(waiter)
         self._by_job[request.job] = task
         heapq.heappush(self._deadlines, (waiter.deadline, next(self._sequence), waiter, task))
@@ -312,11 +362,18 @@ class JobTable:
             actions.append(Progress(tuple(sorted({w.job for w in answered})), stage, 1, 1))
         return actions
 
-    def cancel(self, job: str) -> Cancellation:
-        """Answer `cancelled` to a job's waiters; stop the task if nobody else waits for it."""
-        task = self._by_job.pop(job, None)
+    def cancel(self, job: str, secret_sha256: str | None) -> Cancellation:
+        """Answer `cancelled` to a job's waiters if `secret_sha256` is theirs; stop the task if
+        nobody else waits for it."""
+        task = self._by_job.get(job)
         if task is None:
             return Cancellation(False)
+        own = [w for w in task.waiters if w.job == job and not w.answered]
+        if secret_sha256 is None or not own or not all(
+                w.cancel_sha256 is not None and hmac.compare_digest(w.cancel_sha256, secret_sha256) for w in own):
+            self.counters["forbidden"] += 1
+            return Cancellation(True, task.state, forbidden=True)
+        del self._by_job[job]
         replies = []
         for w in task.waiters:
             if w.job == job and not w.answered:
@@ -330,6 +387,24 @@ class JobTable:
             self._forget(task)
             stop = StopTask(task.task_id)
         return Cancellation(True, task.state, stop, tuple(replies))
+
+    def abandon(self, job: str) -> list[Action]:
+        """The requester of `job` is gone: drop its waiters unanswered (`Drop`), and stop the
+        task (`StopTask`) if nobody else waits for it."""
+        task = self._by_job.pop(job, None)
+        if task is None:
+            return []
+        actions: list[Action] = []
+        for w in task.waiters:
+            if w.job == job and not w.answered:
+                w.answered = True
+                actions.append(Drop(w.handle))
+        self.counters["abandoned"] += len(actions)
+        task.waiters = [w for w in task.waiters if not w.answered]
+        if not task.waiters:
+            self._forget(task)
+            actions.append(StopTask(task.task_id))
+        return actions
 
     def expire(self, now: float) -> list[Action]:
         """Answer `deadline` to every waiter whose deadline is at or before `now`; stop the

@@ -9,7 +9,8 @@
 | `synth/jobs/<job>/cancel` | queryable of the server that holds the job | reply `{job, cancelled, state, stopped, worker}` |
 | `synth/verify/<problem>/<digest>` | queryable | the verification report |
 | `synth/workers/<zid>` | liveliness token | a live server |
-| `synth/workers/<zid>/status` | queryable | queue length, running jobs, store size |
+| `synth/workers/<zid>/status` | queryable | queue length, running tasks, store size (counts only) |
+| `synth/requests/<job>` | liveliness token of a client while it waits for that job | - |
 
 The per-worker keys are how two servers on one network share the load with one solve per
 request (docs/service.md): a client picks one live worker from the liveliness tokens and
@@ -34,6 +35,7 @@ CONTROLLERS_ALL = "synth/controllers/**"
 VERIFY_ALL = "synth/verify/**"
 JOBS_CANCEL_ALL = "synth/jobs/*/cancel"
 WORKERS_ALL = "synth/workers/*"
+REQUESTS_ALL = "synth/requests/*"
 
 # One key chunk chosen by a user (problem name, job id, digest): letters, digits, `.`, `_`, `-`.
 # No `*`, `$`, `?`, `#`, `/` (Zenoh syntax) and no leading `@` (Zenoh's `**` does not match it).
@@ -89,6 +91,10 @@ def verify_key(problem: str, digest: str) -> str:
 
 def worker_token_key(zid: str) -> str:
     return f"synth/workers/{check_chunk(zid, 'zid')}"
+
+
+def request_token_key(job: str) -> str:
+    return f"synth/requests/{check_chunk(job, 'job')}"
 
 
 def worker_status_key(zid: str) -> str:

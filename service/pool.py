@@ -10,6 +10,16 @@ process and reads everything it sends back. Killing a slot's process only breaks
 pipe (a shared `multiprocessing.Queue` can be left locked by a writer killed mid-write), the
 thread sees end-of-file, reports the task as cancelled or crashed, and starts a new process.
 
+Bounds on each solver process (`ProcessLimits`): an address-space limit (`RLIMIT_AS`) set once
+when it starts, a CPU-time budget per task (`RLIMIT_CPU`, its soft limit moved to the CPU time
+used so far plus the budget before each task: the kernel sends SIGXCPU when a task overruns),
+and a lower scheduling priority (`nice`), so that solves never starve the server's own threads
+(which answer store hits) of a core. A process killed by a signal is reported with the signal's
+name and, for SIGXCPU and the signals an allocation failure ends in, the limit that was hit.
+
+Pending tasks are taken by client in turn (the client with the fewest tasks running, then the
+oldest task): one client's many tasks cannot keep another's from the next free process.
+
 Messages from a worker process:
     ("ready",)                                   after the imports, once
     ("progress", task_id, stage, done, total)    SolveOptions.progress of the kind
@@ -22,6 +32,7 @@ import collections
 import dataclasses
 import multiprocessing
 import os
+import resource
 import signal
 import sys
 import threading
@@ -36,10 +47,87 @@ from service.protocol import ErrorCode
 @dataclasses.dataclass(frozen=True)
 class Task:
     """One unit of work, named by `task_id`. `args` for SOLVE: {"target": name or spec dict,
-    "overrides": dict|None}; for VERIFY: {"artifact": artifact dict}."""
+    "overrides": dict|None}; for VERIFY: {"artifact": artifact dict}. `client`: whose request
+    created it (pending tasks are taken by client in turn)."""
     task_id: str
     action: str
     args: dict
+    client: str = ""
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessLimits:
+    """What one solver process may use.
+
+    Attributes
+    ----------
+    memory_mib : int or None
+        Address-space limit of the process (`RLIMIT_AS`), imports included; None: unlimited.
+        An allocation beyond it fails: numpy raises MemoryError (reported as such), a native
+        solver may abort (reported with its signal).
+    cpu_s_per_task : float or None
+        CPU seconds one task may use (all its threads together); None: unlimited.
+    nice : int
+        Added to the process's scheduling niceness (0: as the server).
+    """
+    memory_mib: int | None = 4096
+    cpu_s_per_task: float | None = 3600.0
+    nice: int = 10
+
+    def __post_init__(self):
+        if self.memory_mib is not None and self.memory_mib < 256:
+            raise ValueError(f"memory_mib must be >= 256 (the imports alone need that), got {self.memory_mib}")
+        if self.cpu_s_per_task is not None and self.cpu_s_per_task <= 0:
+            raise ValueError(f"cpu_s_per_task must be > 0, got {self.cpu_s_per_task}")
+
+
+def _apply_memory_limit(limits: ProcessLimits) -> None:
+    if limits.memory_mib is not None:
+        size = int(limits.memory_mib) << 20
+        resource.setrlimit(resource.RLIMIT_AS, (size, size))
+    if limits.nice:
+        try:
+            os.nice(limits.nice)
+        except OSError:
+            pass
+
+
+def _cpu_used_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _set_cpu_budget(limits: ProcessLimits) -> None:
+    """Move the CPU-time soft limit to what this process used so far plus one task's budget (the
+    hard limit stays where it is, so the next task can move it again)."""
+    if limits.cpu_s_per_task is None:
+        return
+    _, hard = resource.getrlimit(resource.RLIMIT_CPU)
+    soft = int(_cpu_used_s() + limits.cpu_s_per_task) + 1
+    if hard != resource.RLIM_INFINITY:
+        soft = min(soft, hard)
+    resource.setrlimit(resource.RLIMIT_CPU, (soft, hard))
+
+
+def describe_exit(exitcode: int | None, limits: ProcessLimits) -> str:
+    """Why a solver process ended, for a person: the signal's name, and the limit it means."""
+    if exitcode is None:
+        return "the worker process died (its exit status could not be read)"
+    if exitcode >= 0:
+        return f"the worker process exited with code {exitcode}"
+    number = -exitcode
+    try:
+        name = signal.Signals(number).name
+    except ValueError:
+        name = f"signal {number}"
+    text = f"the worker process was killed by {name} (signal {number})"
+    if number == signal.SIGXCPU and limits.cpu_s_per_task is not None:
+        text += f": the task used its CPU-time limit of {limits.cpu_s_per_task:g} s"
+    elif number in (signal.SIGABRT, signal.SIGSEGV, signal.SIGBUS) and limits.memory_mib is not None:
+        text += f" (an allocation beyond the memory limit of {limits.memory_mib} MiB ends this way)"
+    elif number == signal.SIGKILL:
+        text += " (by someone other than this server: the kernel's out-of-memory killer, or a person)"
+    return text
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +143,7 @@ class TaskOutcome:
     detail: str | None = None
     field: str | None = None
     elapsed_s: float = 0.0
+    signal: int | None = None     # the signal that killed the process (worker_crashed)
 
 
 # ------------------------------------------------------------------------------------------
@@ -86,10 +175,11 @@ def _poll_parent(parent_pid: int) -> None:
             os._exit(0)
 
 
-def _worker_main(conn, parent_pid: int) -> None:
+def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits()) -> None:
     """Loop of one worker process: receive a task, run it through the spine, send the result."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the server handles Ctrl-C and stops us
     _die_with_parent(parent_pid)
+    _apply_memory_limit(limits)
     import json
 
     from synth.backends import SolveOptions
@@ -114,6 +204,7 @@ def _worker_main(conn, parent_pid: int) -> None:
         def progress(stage: str, done: int, total: int, _task_id=task_id) -> None:
             conn.send(("progress", _task_id, str(stage), int(done), int(total)))
 
+        _set_cpu_budget(limits)
         try:
             if action == SOLVE:
                 problem, raw = resolve(args["target"], args.get("overrides"))
@@ -127,6 +218,10 @@ def _worker_main(conn, parent_pid: int) -> None:
                            "action"))
         except SpecError as exc:
             conn.send(("failed", task_id, ErrorCode.BAD_REQUEST.value, str(exc), exc.field))
+        except MemoryError:
+            error = ErrorCode.SOLVE_FAILED if action == SOLVE else ErrorCode.VERIFY_FAILED
+            limit = f"the memory limit of {limits.memory_mib} MiB" if limits.memory_mib else "the memory available"
+            conn.send(("failed", task_id, error.value, f"MemoryError: the {action} needed more than {limit}", None))
         except Exception as exc:  # a bug or a solver crash: report it, keep the process
             detail = " ".join(f"{type(exc).__name__}: {exc}".split())[:2000]
             error = ErrorCode.SOLVE_FAILED if action == SOLVE else ErrorCode.VERIFY_FAILED
@@ -157,10 +252,12 @@ class WorkerPool:
 
     def __init__(self, workers: int, *, on_outcome: Callable[[TaskOutcome], None],
                  on_progress: Callable[[str, str, int, int], None] | None = None,
-                 on_start: Callable[[Task], None] | None = None, ready_timeout_s: float = 120.0):
+                 on_start: Callable[[Task], None] | None = None, ready_timeout_s: float = 120.0,
+                 limits: ProcessLimits = ProcessLimits()):
         if workers < 1:
             raise ValueError("workers must be >= 1")
         self.workers = workers
+        self.limits = limits
         self._on_outcome = on_outcome
         self._on_progress = on_progress or (lambda *a: None)
         self._on_start = on_start or (lambda task: None)
@@ -236,7 +333,7 @@ class WorkerPool:
     # -- internals -----------------------------------------------------------------------------
     def _spawn(self, slot: _Slot) -> bool:
         parent_conn, child_conn = self._context.Pipe(duplex=True)
-        process = self._context.Process(target=_worker_main, args=(child_conn, os.getpid()),
+        process = self._context.Process(target=_worker_main, args=(child_conn, os.getpid(), self.limits),
                                         name=f"synth-worker-{slot.index}", daemon=True)
         process.start()
         child_conn.close()   # so that the death of the child reads as end-of-file here
@@ -277,9 +374,15 @@ class WorkerPool:
                 self._condition.wait()
             if self._stopping:
                 return None
-            task = self._pending.popleft()
+            task = self._fair_next()
+            self._pending.remove(task)
             slot.task, slot.started_at = task, time.monotonic()
             return task
+
+    def _fair_next(self) -> Task:
+        """The oldest pending task of the client with the fewest tasks running (lock held)."""
+        running = collections.Counter(s.task.client for s in self._slots if s.task is not None)
+        return min(enumerate(self._pending), key=lambda item: (running[item[1].client], item[0]))[1]
 
     def _run_slot(self, slot: _Slot) -> None:
         first = True
@@ -319,11 +422,14 @@ class WorkerPool:
                                        field=field, elapsed_s=time.monotonic() - start)
         except (EOFError, OSError, BrokenPipeError):
             reason = slot.kill_reason
-            exitcode = slot.process.exitcode if slot.process is not None else None
+            exitcode = None
+            if slot.process is not None:
+                slot.process.join(5.0)   # end-of-file comes before the exit status can be read
+                exitcode = slot.process.exitcode
             self._stop_process(slot)   # the slot thread spawns a fresh process next round
             if reason is not None:
                 return TaskOutcome(task.task_id, task.action, False, error=reason,
                                    detail=f"the {task.action} was stopped", elapsed_s=time.monotonic() - start)
             return TaskOutcome(task.task_id, task.action, False, error=ErrorCode.WORKER_CRASHED.value,
-                               detail=f"the worker process died (exit code {exitcode})",
-                               elapsed_s=time.monotonic() - start)
+                               detail=describe_exit(exitcode, self.limits), elapsed_s=time.monotonic() - start,
+                               signal=-exitcode if exitcode is not None and exitcode < 0 else None)

@@ -41,6 +41,7 @@ class ErrorCode(enum.StrEnum):
     DEADLINE = "deadline"                # the request's deadline passed; `job`
     CANCELLED = "cancelled"              # synth/jobs/<job>/cancel was asked; `job`
     NOT_FOUND = "not_found"              # verify of a digest this server does not hold
+    FORBIDDEN = "forbidden"              # cancel without the job's secret
     SOLVE_FAILED = "solve_failed"        # the kind raised something other than SpecError
     VERIFY_FAILED = "verify_failed"      # the verifier raised
     WORKER_CRASHED = "worker_crashed"    # the solver process died on its own
@@ -51,6 +52,7 @@ class ErrorCode(enum.StrEnum):
     TIMEOUT = "timeout"                  # Zenoh's own query timeout
     UNREACHABLE = "unreachable"          # the client's session could not open
     BAD_REPLY = "bad_reply"              # a reply that does not have the protocol's shape
+    REJECTED = "rejected"                # an artifact or report that failed the client's proof
     UNKNOWN = "error"                    # an error reply that is not the protocol's JSON
 
 
@@ -163,10 +165,13 @@ class RequestLimits:
         Deadline of a request that names none.
     max_deadline_s : float
         Largest deadline a request may ask for.
+    max_json_depth : int
+        Deepest nesting of arrays and objects in a request body (a spec needs about 8).
     """
     max_payload_bytes: int = 1 << 20
     default_deadline_s: float = 600.0
     max_deadline_s: float = 3600.0
+    max_json_depth: int = 32
 
     def __post_init__(self):
         if self.max_payload_bytes < 1:
@@ -197,6 +202,144 @@ def parse_deadline(value: str | None, limits: RequestLimits) -> float:
         raise ServiceError(ErrorCode.BAD_REQUEST, f"deadline_s: must be a number in (0, "
                            f"{limits.max_deadline_s}], got {value!r}", field="deadline_s")
     return deadline_s
+
+
+def check_payload_size(size: int, limits: RequestLimits) -> None:
+    """`too_large` for a payload over the limit: called with the length Zenoh reports, before
+    the payload is copied out of Zenoh's buffer."""
+    if size > limits.max_payload_bytes:
+        raise ServiceError(ErrorCode.TOO_LARGE, f"payload of {size} bytes exceeds the limit "
+                           f"of {limits.max_payload_bytes} bytes", size=size, limit=limits.max_payload_bytes)
+
+
+_LONG_INTEGER_DIGITS = 18
+
+
+def _parse_int(text: str) -> int | float:
+    # An integer of thousands of digits would make int() raise (Python's digit limit) or hang;
+    # beyond 18 digits it is read as the float it would become anyway (possibly inf, which the
+    # kind then refuses as not finite, naming its field).
+    return int(text) if len(text) <= _LONG_INTEGER_DIGITS else float(text)
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not JSON")
+
+
+def load_json_body(payload: bytes, limits: RequestLimits, field: str = "payload") -> Any:
+    """A request body as JSON, or `bad_request` naming `field`: malformed, not UTF-8, NaN or
+    Infinity, nested deeper than `limits.max_json_depth` (also when the nesting is deep enough to
+    exhaust Python's recursion), integers of any length (read as floats past 18 digits)."""
+    try:
+        body = json.loads(payload, parse_int=_parse_int, parse_constant=_refuse_constant)
+    except RecursionError:
+        raise ServiceError(ErrorCode.BAD_REQUEST, f"{field}: JSON nested deeper than "
+                           f"{limits.max_json_depth} levels", field=field) from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ServiceError(ErrorCode.BAD_REQUEST, f"{field}: malformed JSON: {exc}", field=field) from None
+    depth = json_depth(body, limits.max_json_depth)
+    if depth > limits.max_json_depth:
+        raise ServiceError(ErrorCode.BAD_REQUEST, f"{field}: JSON nested deeper than "
+                           f"{limits.max_json_depth} levels", field=field)
+    return body
+
+
+def json_depth(value: Any, stop_at: int) -> int:
+    """How deeply arrays and objects nest in `value` (a scalar is 0); stops counting past
+    `stop_at`. Iterative, so no nesting can exhaust the stack."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, (list, dict)):
+            deepest = max(deepest, depth)
+            if depth > stop_at:
+                return depth
+            stack.extend((child, depth + 1) for child in (item.values() if isinstance(item, dict) else item))
+    return deepest
+
+
+# ----------------------------------------------------------------------------------------------
+# the request attachment: who asks, the cancel secret, whether the requester is watched
+# ----------------------------------------------------------------------------------------------
+MAX_ATTACHMENT_BYTES = 1024
+SECRET_BYTES = 32
+
+
+def new_cancel_secret() -> str:
+    """A fresh cancel secret (hex): only the requester knows it; the server keeps its sha256."""
+    import secrets
+    return secrets.token_hex(SECRET_BYTES)
+
+
+def secret_sha256(secret: str) -> str:
+    import hashlib
+    return hashlib.sha256(secret.encode("ascii")).hexdigest()
+
+
+@dataclasses.dataclass(frozen=True)
+class RequestAttachment:
+    """The attachment of a solve or verify query (JSON), all fields optional.
+
+    Attributes
+    ----------
+    client : str or None
+        The requester's own name for itself (our client sends its session zid). Used only to
+        share the queue fairly between requesters; it is a claim, not an identity (see
+        docs/security.md).
+    cancel_secret_sha256 : str or None
+        The sha256 of the secret sent as ``cancel_secret``; cancelling the job needs the secret.
+    watched : bool
+        ``watch: true``: the requester holds the liveliness token `synth/requests/<job>` while
+        it waits; when the token goes, the request is dropped (and its task stopped if nobody
+        else waits for it).
+    """
+    client: str | None = None
+    cancel_secret_sha256: str | None = None
+    watched: bool = False
+
+    @staticmethod
+    def to_bytes(client: str | None, cancel_secret: str | None, watch: bool) -> bytes:
+        body: dict = {"watch": bool(watch)}
+        if client is not None:
+            body["client"] = client
+        if cancel_secret is not None:
+            body["cancel_secret"] = cancel_secret
+        return json.dumps(body).encode("utf-8")
+
+
+def parse_attachment(attachment: bytes | None) -> RequestAttachment:
+    """The `RequestAttachment` of a query; `bad_request` (field ``attachment``) if malformed."""
+    if not attachment:
+        return RequestAttachment()
+
+    def bad(reason: str) -> ServiceError:
+        return ServiceError(ErrorCode.BAD_REQUEST, f"attachment: {reason}", field="attachment")
+
+    if len(attachment) > MAX_ATTACHMENT_BYTES:
+        raise bad(f"{len(attachment)} bytes, at most {MAX_ATTACHMENT_BYTES}")
+    try:
+        body = json.loads(attachment)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        raise bad("not JSON") from None
+    if not isinstance(body, dict):
+        raise bad("expected a JSON object")
+    unknown = set(body) - {"client", "cancel_secret", "watch"}
+    if unknown:
+        raise bad(f"unknown field {sorted(unknown)[0]!r}")
+    client = body.get("client")
+    if client is not None:
+        try:
+            keys.check_chunk(client, "attachment.client")
+        except SpecError as exc:
+            raise ServiceError.from_spec_error(exc) from None
+    secret = body.get("cancel_secret")
+    if secret is not None and (not isinstance(secret, str) or len(secret) != 2 * SECRET_BYTES
+                               or any(c not in "0123456789abcdef" for c in secret)):
+        raise bad(f"cancel_secret must be {2 * SECRET_BYTES} lowercase hexadecimal digits")
+    watch = body.get("watch", False)
+    if not isinstance(watch, bool):
+        raise bad("watch must be true or false")
+    return RequestAttachment(client, secret_sha256(secret) if secret is not None else None, watch)
 
 
 def json_bytes(body: Any) -> bytes:
@@ -265,7 +408,8 @@ def parse_solve_request(key: str, parameters: Mapping[str, str], payload: bytes,
 
     Notes
     -----
-    The payload size is checked before the JSON is read. A ``custom`` request needs a JSON
+    The payload size is checked before the JSON is read (and by the server before the payload is
+    copied out of Zenoh, `check_payload_size`); the JSON is read by `load_json_body`. A ``custom`` request needs a JSON
     object (the spec); a catalog request takes nothing or a JSON object (the overrides). The
     spec itself is validated later, by the kind (`synth.pipeline.normalise`).
     """
@@ -275,14 +419,8 @@ def parse_solve_request(key: str, parameters: Mapping[str, str], payload: bytes,
         raise ServiceError.from_spec_error(exc) from None
     job = parse_job(parameters.get(JOB_PARAMETER))
     deadline_s = parse_deadline(parameters.get(DEADLINE_PARAMETER), limits)
-    if len(payload) > limits.max_payload_bytes:
-        raise ServiceError(ErrorCode.TOO_LARGE, f"payload of {len(payload)} bytes exceeds the limit "
-                           f"of {limits.max_payload_bytes} bytes", size=len(payload),
-                           limit=limits.max_payload_bytes)
-    try:
-        body = json.loads(payload) if payload.strip() else None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ServiceError(ErrorCode.BAD_REQUEST, f"payload: malformed JSON: {exc}", field="payload") from None
+    check_payload_size(len(payload), limits)
+    body = load_json_body(payload, limits) if payload.strip() else None
     if problem == keys.CUSTOM:
         if not isinstance(body, dict):
             raise ServiceError(ErrorCode.BAD_REQUEST, "payload: synth/solve/custom needs a full spec "
@@ -323,6 +461,29 @@ def parse_cancel_request(key: str) -> str:
         raise ServiceError.from_spec_error(exc) from None
 
 
+def cancel_payload(secret: str | None) -> bytes:
+    """The payload of a cancel query: ``{"secret": hex}``."""
+    return json.dumps({"secret": secret}).encode("utf-8")
+
+
+def parse_cancel_secret(payload: bytes | None) -> str | None:
+    """The sha256 of the secret a cancel query carries (None when it carries none);
+    `bad_request` (field ``secret``) when the payload is malformed."""
+    if not payload:
+        return None
+    try:
+        body = json.loads(payload)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        body = None
+    secret = body.get("secret") if isinstance(body, dict) else None
+    if secret is None and isinstance(body, dict) and set(body) <= {"secret"}:
+        return None
+    if not isinstance(secret, str) or len(secret) != 2 * SECRET_BYTES or any(c not in "0123456789abcdef" for c in secret):
+        raise ServiceError(ErrorCode.BAD_REQUEST, f"secret: a cancel payload is {{\"secret\": <{2 * SECRET_BYTES} "
+                           "lowercase hexadecimal digits>}", field="secret")
+    return secret_sha256(secret)
+
+
 # ----------------------------------------------------------------------------------------------
 # replies
 # ----------------------------------------------------------------------------------------------
@@ -338,17 +499,21 @@ class ReplyMeta:
     """The attachment of a successful solve or verify reply: who answered and how.
 
     A plain Zenoh client can ignore it. JSON: ``{"job", "worker", "source"}`` plus
-    ``"solve_s"`` (seconds in the solver process) on a reply that a solve produced.
+    ``"solve_s"`` (seconds in the solver process) on a reply that a solve produced, and
+    ``"signature"`` (`service.signing`) when the worker signs what it serves.
     """
     job: str
     worker: str | None
     source: str
     solve_s: float | None = None
+    signature: dict | None = None
 
     def to_dict(self) -> dict:
         out = {"job": self.job, "worker": self.worker, "source": str(Source(self.source))}
         if self.solve_s is not None:
             out["solve_s"] = round(float(self.solve_s), 6)
+        if self.signature is not None:
+            out["signature"] = self.signature
         return out
 
     def to_bytes(self) -> bytes:
@@ -357,8 +522,27 @@ class ReplyMeta:
     @classmethod
     def from_dict(cls, body: Mapping, default_job: str) -> "ReplyMeta":
         solve_s = body.get("solve_s")
+        signature = body.get("signature")
         return cls(str(body.get("job", default_job)), body.get("worker"), body.get("source"),
-                   float(solve_s) if isinstance(solve_s, (int, float)) else None)
+                   float(solve_s) if isinstance(solve_s, (int, float)) else None,
+                   signature if isinstance(signature, dict) else None)
+
+
+def signature_attachment(signature: dict | None) -> bytes | None:
+    """The attachment of a store reply or a publication: ``{"signature": ...}``, or None."""
+    return json.dumps({"signature": signature}).encode("utf-8") if signature is not None else None
+
+
+def signature_of_attachment(attachment: bytes | None) -> dict | None:
+    """The signature object of any reply's attachment (None if there is none or it is unreadable)."""
+    if not attachment or len(attachment) > 64 * MAX_ATTACHMENT_BYTES:
+        return None
+    try:
+        body = json.loads(attachment)
+    except (ValueError, UnicodeDecodeError, RecursionError):
+        return None
+    signature = body.get("signature") if isinstance(body, dict) else None
+    return signature if isinstance(signature, dict) else None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -434,8 +618,9 @@ class WorkerStatus:
         Solver processes.
     queue_length, queue_limit : int
         Tasks waiting for a process, and how many may wait before `busy`.
-    running : list of str
-        Job ids waiting for a task that a process is running.
+    running : int
+        Tasks a process is running. (Which jobs they are is nobody else's business: job ids are
+        not shown to anyone who asks.)
     jobs : int
         Tasks in flight (queued or running).
     stored : int
@@ -444,19 +629,19 @@ class WorkerStatus:
         Solver processes started since the server started (one more after each kill).
     counters : dict of str to int
         ``solved``, ``store_hits``, ``joined``, ``busy``, ``errors``, ``published``,
-        ``deadline``, ``cancelled``, ``forwarded``.
-    store_dir : str
+        ``deadline``, ``cancelled``, ``forwarded``, ``rejected``, ``abandoned``, ...
+
+    Nothing private: no store path, no job ids, no client names.
     """
     zid: str
     workers: int
     queue_length: int
     queue_limit: int
-    running: list[str]
+    running: int
     jobs: int
     stored: int
     processes_started: int
     counters: dict[str, int]
-    store_dir: str
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -486,15 +671,15 @@ def accept_artifact(payload: bytes):
     """The artifact a reply (or a publication) carries, checked.
 
     Read by `synth.artifact.Artifact.from_json`, which checks the schema and that the digest
-    is the sha256 of the spec; a payload that fails is `bad_reply`. This is where a client
-    would also check a signature, or re-run the kind's certificate check
-    (`synth.pipeline.certify`), before it trusts the numbers.
+    is the sha256 of the spec; a payload that fails is `bad_reply`. This is the shape only:
+    `service.trust.prove_artifact` adds the digest asked for, the signature and the
+    certificate re-check before a client trusts the numbers.
     """
     from synth.artifact import Artifact
 
     try:
         return Artifact.from_json(payload.decode("utf-8"))
-    except (SpecError, UnicodeDecodeError) as exc:
+    except (SpecError, UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ServiceError(ErrorCode.BAD_REPLY, f"the reply is not a valid artifact: {exc}") from None
 
 

@@ -4,21 +4,29 @@ Layout of a store directory:
 ```
 <store>/<digest>.json           the artifact, exactly the bytes served and published
 <store>/reports/<digest>.json   its verification report, once one was run
+<store>/quarantine/             files that failed the check at start-up, moved aside, never served
 ```
 Every write goes through `synth.artifact.write_atomic` (temporary file in the same directory,
 fsync, rename, fsync of the directory), so a server killed with SIGKILL at any instant leaves
 either the whole file or none: a restart on the same directory serves everything it had stored.
 
 All files are loaded at start into an in-memory index; a stored get is answered from that index
-(no disk I/O, no JSON re-encoding on the hot path). The index is replaced, never mutated, on
+(no disk I/O, no JSON re-encoding on the hot path). Loading proves each artifact the way a
+client does (`service.trust.prove_artifact`: schema, digest = file name, the kind's certificate
+re-check on the stored controller): a file edited on disk (a flipped sign in `K`) fails and is
+moved to `quarantine/` with the reason printed, never served. A report is kept only if it is
+bound to the exact bytes of its artifact (`artifact_sha256`); others are quarantined too, and the
+next verify request runs the verification again. The index is replaced, never mutated, on
 insert, so readers on Zenoh's callback threads need no lock.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import sys
 import threading
+import time
 from pathlib import Path
 
 from synth.artifact import Artifact, write_atomic
@@ -35,6 +43,12 @@ class StoredArtifact:
     status: str
     key: str            # synth/controllers/<problem>/<digest>
     payload: bytes      # UTF-8 JSON, the file's content
+
+    @property
+    def sha256(self) -> str:
+        """The sha256 of the exact bytes (what a verification report is bound to)."""
+        from service.trust import artifact_sha256
+        return artifact_sha256(self.payload)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,9 +71,11 @@ class ArtifactStore:
     stored artifact: the first one solved is kept and served for both.
     """
 
-    def __init__(self, directory: str | Path):
+    def __init__(self, directory: str | Path, *, prove: bool = True):
         self.directory = Path(directory)
+        self.prove = prove
         self.reports_directory = self.directory / "reports"
+        self.quarantine_directory = self.directory / "quarantine"
         self.directory.mkdir(parents=True, exist_ok=True)
         self.reports_directory.mkdir(exist_ok=True)
         self._write_lock = threading.Lock()
@@ -70,28 +86,56 @@ class ArtifactStore:
 
     # -- start-up ------------------------------------------------------------------------------
     def _load(self) -> None:
-        """Read every `<digest>.json`; a file that is not a valid artifact is reported, not served.
+        """Read and prove every `<digest>.json`; a file that fails is quarantined, not served.
 
         Temporary files of an interrupted write start with `.` and end with `.tmp`; the glob
         below skips them (`write_atomic` names them `.<name>.<random>.tmp`).
         """
+        from service.protocol import ServiceError
+        from service.trust import prove_artifact
+
         loaded: dict[str, StoredArtifact] = {}
         for path in sorted(self.directory.glob("*.json")):
             try:
-                entry = self._entry_from_bytes(path.read_bytes())
+                payload = path.read_bytes()
+                if self.prove:
+                    prove_artifact(payload, expected_digest=path.stem)
+                entry = self._entry_from_bytes(payload)
                 if entry.digest != path.stem:
                     raise SpecError("artifact.digest", f"file is named {path.stem} but holds {entry.digest}")
-            except (OSError, UnicodeDecodeError, SpecError) as exc:
-                self.rejected.append(RejectedFile(str(path), str(exc)))
-                print(f"synth serve: store: ignoring {path}: {exc}", file=sys.stderr)
+            except (OSError, UnicodeDecodeError, SpecError, ServiceError) as exc:
+                self._quarantine(path, str(exc))
                 continue
             loaded[entry.digest] = entry
         reports = {}
         for path in sorted(self.reports_directory.glob("*.json")):
-            if path.stem in loaded:
-                reports[path.stem] = path.read_bytes()
+            entry = loaded.get(path.stem)
+            if entry is None:
+                continue
+            try:
+                report = json.loads(path.read_bytes())
+                bound = isinstance(report, dict) and report.get("artifact_sha256") == entry.sha256
+            except (OSError, ValueError, RecursionError):
+                bound = False
+            if not bound:
+                self._quarantine(path, "the report is not bound to the stored artifact's bytes (artifact_sha256)")
+                continue
+            reports[path.stem] = path.read_bytes()
         self._by_digest = loaded
         self._reports = reports
+
+    def _quarantine(self, path: Path, reason: str) -> None:
+        """Move a file that failed its check out of the store (kept for a person to look at)."""
+        self.rejected.append(RejectedFile(str(path), reason))
+        target = None
+        try:
+            self.quarantine_directory.mkdir(exist_ok=True)
+            target = self.quarantine_directory / f"{path.parent.name}-{path.name}.{int(time.time())}"
+            os.replace(path, target)
+        except OSError as exc:
+            reason += f" (could not move it aside: {exc})"
+        print(f"synth serve: store: quarantined {path}{f' -> {target}' if target else ''}: {reason}",
+              file=sys.stderr)
 
     @staticmethod
     def _entry_from_bytes(payload: bytes) -> StoredArtifact:
@@ -129,12 +173,18 @@ class ArtifactStore:
         return Stored(entry, True)
 
     def put_report(self, digest: str, report_json: str) -> bytes:
-        """Store the verification report (JSON text) of a stored artifact; returns its bytes."""
-        if digest not in self._by_digest:
+        """Store the verification report (JSON text) of a stored artifact; returns its bytes.
+
+        The report must name the digest and be bound to the stored artifact's exact bytes
+        (`artifact_sha256`, added by the server that ran it)."""
+        entry = self._by_digest.get(digest)
+        if entry is None:
             raise SpecError("digest", f"no stored artifact {digest}")
         report = json.loads(report_json)
         if not isinstance(report, dict) or report.get("digest") != digest:
             raise SpecError("report.digest", f"report is not about artifact {digest}")
+        if report.get("artifact_sha256") != entry.sha256:
+            raise SpecError("report.artifact_sha256", "report is not bound to the stored artifact's bytes")
         text = report_json if report_json.endswith("\n") else report_json + "\n"
         with self._write_lock:
             write_atomic(self.reports_directory / f"{digest}.json", text)

@@ -1,11 +1,12 @@
 """The service's job logic, `service.jobs.JobTable`, with a fake clock: coalescing, the queue
-limit, deadlines, cancel of a pending and of a running task, finish, drain. No sockets, no
-threads, no sleeps: each test reads the effects the table returns."""
+limit and the per-client share, deadlines, cancel of a pending and of a running task (only with
+the job's secret), a requester that left, finish, drain. No sockets, no threads, no sleeps: each
+test reads the effects the table returns."""
 from __future__ import annotations
 
 import pytest
 
-from service.jobs import (SOLVE, VERIFY, JobTable, Progress, Reply, ReplyError, Request, StartTask,
+from service.jobs import (SOLVE, VERIFY, Drop, JobTable, Progress, Reply, ReplyError, Request, StartTask,
                           StopTask, TaskDone)
 from service.protocol import ErrorCode, ReplyMeta, ServiceError
 
@@ -23,10 +24,17 @@ class Clock:
         return self.now
 
 
-def request(job: str, digest: str = "d1", *, deadline_s: float = 60.0, action: str = SOLVE) -> Request:
-    """A request whose reply handle is its own job id (the table never looks inside)."""
+def secret_of(job: str) -> str:
+    return f"sha256-of-the-secret-of-{job}"
+
+
+def request(job: str, digest: str = "d1", *, deadline_s: float = 60.0, action: str = SOLVE,
+            client: str = "", secret: str | None = "default") -> Request:
+    """A request whose reply handle is its own job id (the table never looks inside); its
+    cancel secret's sha256 is `secret_of(job)` unless given (None: sent without a secret)."""
     return Request(action, digest, "p", job, handle=f"query-{job}", reply_key=f"synth/solve/p#{job}",
-                   deadline_s=deadline_s, args={"target": "p", "overrides": {"digest": digest}})
+                   deadline_s=deadline_s, args={"target": "p", "overrides": {"digest": digest}},
+                   client=client, cancel_sha256=secret_of(job) if secret == "default" else secret)
 
 
 def of_type(actions, kind):
@@ -177,7 +185,7 @@ def test_an_answered_waiter_never_expires(table, clock):
 # -- cancel ------------------------------------------------------------------------------------------
 def test_cancel_of_a_pending_task_removes_it(table, clock):
     table.submit(request("j1"), clock.now)
-    cancellation = table.cancel("j1")
+    cancellation = table.cancel("j1", secret_of("j1"))
     assert cancellation.found and cancellation.state == "queued"
     assert cancellation.stop == StopTask("task-1")
     assert errors_of(cancellation.replies) == {"query-j1": ErrorCode.CANCELLED}
@@ -189,7 +197,7 @@ def test_cancel_of_a_pending_task_removes_it(table, clock):
 def test_cancel_of_a_running_task_stops_it(table, clock):
     table.submit(request("j1"), clock.now)
     table.started("task-1")
-    cancellation = table.cancel("j1")
+    cancellation = table.cancel("j1", secret_of("j1"))
     assert cancellation.state == "solving" and cancellation.stop == StopTask("task-1")
     assert table.running_jobs() == [] and table.finish("task-1", ServiceError("cancelled", "killed")) == []
 
@@ -198,7 +206,7 @@ def test_cancel_of_one_job_leaves_a_shared_task_running(table, clock):
     table.submit(request("j1"), clock.now)
     table.submit(request("j2"), clock.now)
     table.started("task-1")
-    cancellation = table.cancel("j1")
+    cancellation = table.cancel("j1", secret_of("j1"))
     assert cancellation.stop is None and errors_of(cancellation.replies) == {"query-j1": ErrorCode.CANCELLED}
     assert table.running_jobs() == ["j2"]
     assert [r.handle for r in of_type(table.finish("task-1", TaskDone(b"a")), Reply)] == ["query-j2"]
@@ -206,7 +214,7 @@ def test_cancel_of_one_job_leaves_a_shared_task_running(table, clock):
 
 def test_cancel_of_an_unknown_job_changes_nothing(table, clock):
     table.submit(request("j1"), clock.now)
-    assert not table.cancel("nobody").found
+    assert not table.cancel("nobody", secret_of("nobody")).found
     assert table.in_flight() == 1
 
 
@@ -224,3 +232,75 @@ def test_drain_answers_everyone_once_and_empties_the_table(table, clock):
 def test_a_negative_queue_limit_is_refused():
     with pytest.raises(ValueError):
         JobTable(-1)
+
+
+# -- cancel needs the job's secret ------------------------------------------------------------------
+def test_a_cancel_without_the_jobs_secret_is_forbidden_and_changes_nothing(table, clock):
+    table.submit(request("j1"), clock.now)
+    for secret in (None, secret_of("j2"), "", secret_of("j1")[:-1]):
+        cancellation = table.cancel("j1", secret)
+        assert cancellation.found and cancellation.forbidden
+        assert cancellation.stop is None and cancellation.replies == ()
+    assert table.in_flight() == 1 and table.counters["forbidden"] == 4 and table.counters["cancelled"] == 0
+    assert [r.handle for r in of_type(table.finish("task-1", TaskDone(b"a")), Reply)] == ["query-j1"]
+
+
+def test_a_request_sent_without_a_secret_cannot_be_cancelled(table, clock):
+    table.submit(request("j1", secret=None), clock.now)
+    assert table.cancel("j1", None).forbidden and table.cancel("j1", secret_of("j1")).forbidden
+    assert table.in_flight() == 1
+
+
+def test_a_job_id_shared_by_two_requesters_needs_both_secrets(table, clock):
+    """Two requests under one job id (same digest) with different secrets: neither secret alone
+    cancels the other's request."""
+    table.submit(request("j1"), clock.now)
+    table.submit(request("j1", secret="sha256-of-someone-else"), clock.now)
+    assert table.cancel("j1", secret_of("j1")).forbidden
+    assert table.in_flight() == 1
+
+
+# -- a requester that left ------------------------------------------------------------------------------
+def test_an_abandoned_request_is_dropped_and_its_task_stopped(table, clock):
+    table.submit(request("j1"), clock.now)
+    table.started("task-1")
+    actions = table.abandon("j1")
+    assert actions == [Drop("query-j1"), StopTask("task-1")]
+    assert table.in_flight() == 0 and table.counters["abandoned"] == 1
+    assert table.finish("task-1", ServiceError("cancelled", "killed")) == []
+    assert table.expire(clock.advance(1e6)) == []
+
+
+def test_an_abandoned_request_leaves_a_task_someone_joined(table, clock):
+    table.submit(request("j1"), clock.now)
+    table.submit(request("j2"), clock.now)
+    assert table.abandon("j1") == [Drop("query-j1")]
+    assert table.in_flight() == 1
+    assert [r.handle for r in of_type(table.finish("task-1", TaskDone(b"a")), Reply)] == ["query-j2"]
+    assert table.abandon("nobody") == []
+
+
+# -- the per-client share of the queue -------------------------------------------------------------------
+def test_one_client_cannot_fill_the_queue():
+    table = JobTable(queue_limit=8, worker=WORKER, client_share=3)
+    for i in range(3):
+        assert of_type(table.submit(request(f"f{i}", f"d{i}", client="flood"), 0.0), StartTask)
+    refused = table.submit(request("f3", "d3", client="flood"), 0.0)
+    assert errors_of(refused) == {"query-f3": ErrorCode.BUSY}
+    assert refused[0].error.extra["client_queue_length"] == 3 and refused[0].error.extra["client_share"] == 3
+    # another client still gets a place, and the flooder may still join a task in flight
+    started = table.submit(request("h1", "dh", client="honest"), 0.0)
+    assert [a.client for a in of_type(started, StartTask)] == ["honest"]
+    assert not errors_of(table.submit(request("f4", "d0", client="flood"), 0.0))
+    # a started task frees a place of its client's share
+    table.started("task-1")
+    assert of_type(table.submit(request("f5", "d5", client="flood"), 0.0), StartTask)
+    assert table.queued_by("flood") == 3 and table.queued_by("honest") == 1
+
+
+def test_a_joined_task_counts_for_the_client_that_started_it():
+    table = JobTable(queue_limit=8, worker=WORKER, client_share=1)
+    table.submit(request("a1", "d1", client="a"), 0.0)
+    table.submit(request("b1", "d1", client="b"), 0.0)   # joins a's task
+    assert table.queued_by("a") == 1 and table.queued_by("b") == 0
+    assert of_type(table.submit(request("b2", "d2", client="b"), 0.0), StartTask)

@@ -96,6 +96,50 @@ def test_the_size_is_checked_before_the_json_is_read():
     with pytest.raises(ServiceError) as info:
         parse(payload=b"{" * 101)
     assert info.value.error == "too_large"
+    with pytest.raises(ServiceError) as info:
+        protocol.check_payload_size(256 << 20, LIMITS)   # the length Zenoh reports, nothing copied
+    assert info.value.error == "too_large" and info.value.extra == {"size": 256 << 20, "limit": 100}
+
+
+@pytest.mark.parametrize("payload, reason", [
+    (b"[" * 40 + b"]" * 40, "nested deeper"),                 # deeper than the limit of 32
+    (b"[" * 100000 + b"]" * 100000, "nested deeper"),         # deep enough to exhaust the recursion
+    (b'{"gamma": NaN}', "NaN is not JSON"),
+    (b'{"gamma": Infinity}', "Infinity is not JSON"),
+    (b'{"gamma": 1', "malformed JSON"),
+    (b'\xff\xfe', "malformed JSON"),
+])
+def test_malformed_json_bodies_are_bad_requests_naming_the_payload(payload, reason):
+    limits = RequestLimits(max_payload_bytes=1 << 20)
+    with pytest.raises(ServiceError) as info:
+        protocol.parse_solve_request("synth/solve/custom", {}, payload, limits, ["hinf-sf-4state"])
+    assert info.value.error == "bad_request" and info.value.extra["field"] == "payload"
+    assert reason in info.value.detail
+
+
+def test_integers_of_thousands_of_digits_are_read_as_the_floats_they_are():
+    limits = RequestLimits(max_payload_bytes=1 << 20)
+    body = protocol.load_json_body(b'{"a": ' + b"9" * 5000 + b', "b": -' + b"1" * 30 + b', "c": 12}', limits)
+    assert body == {"a": float("inf"), "b": -1.1111111111111111e29, "c": 12}
+    assert protocol.json_depth({"a": [[1], {"b": []}]}, 32) == 4 and protocol.json_depth(3, 32) == 0
+
+
+def test_the_request_attachment_is_parsed_and_its_secret_kept_as_a_hash():
+    secret = protocol.new_cancel_secret()
+    attachment = protocol.parse_attachment(protocol.RequestAttachment.to_bytes("c1", secret, True))
+    assert attachment.client == "c1" and attachment.watched
+    assert attachment.cancel_secret_sha256 == protocol.secret_sha256(secret) != secret
+    assert protocol.parse_attachment(None) == protocol.RequestAttachment()
+    for bad in (b"x" * 2000, b"[1]", b'{"client": "a/b"}', b'{"cancel_secret": "short"}', b'{"other": 1}',
+                b'{"watch": "yes"}'):
+        with pytest.raises(ServiceError) as info:
+            protocol.parse_attachment(bad)
+        assert info.value.error == "bad_request" and info.value.extra["field"].startswith("attachment")
+    assert protocol.parse_cancel_secret(protocol.cancel_payload(secret)) == protocol.secret_sha256(secret)
+    assert protocol.parse_cancel_secret(None) is None
+    with pytest.raises(ServiceError) as info:
+        protocol.parse_cancel_secret(b'{"secret": "guess"}')
+    assert info.value.extra["field"] == "secret"
 
 
 def test_verify_and_cancel_requests_are_parsed():
@@ -131,8 +175,12 @@ def test_reply_shapes_round_trip():
     assert json.loads(cancel.to_bytes()) == {"job": "j1", "cancelled": True, "state": "solving",
                                              "stopped": "running", "worker": "w1"}
     assert CancelReply.from_dict(json.loads(cancel.to_bytes())) == cancel
-    status = WorkerStatus("w1", 2, 0, 32, [], 0, 5, 2, {"solved": 1}, "/tmp/s")
+    status = WorkerStatus("w1", 2, 0, 32, 0, 0, 5, 2, {"solved": 1})
     assert WorkerStatus.from_dict(json.loads(status.to_bytes())) == status
+    assert set(json.loads(status.to_bytes())) == {"zid", "workers", "queue_length", "queue_limit", "running",
+                                                  "jobs", "stored", "processes_started", "counters"}
+    signed = ReplyMeta("j1", "w1", "store", signature={"alg": "ed25519", "key": "k", "sig": "s"})
+    assert ReplyMeta.from_dict(json.loads(signed.to_bytes()), "x") == signed
 
 
 def test_a_reply_without_the_protocols_shape_is_bad_reply():

@@ -81,8 +81,26 @@ def test_store_ignores_damaged_and_temporary_files(tmp_path, artifact_json):
     (tmp_path / f"{digest}.json").write_text(json.dumps(tampered))
     store = ArtifactStore(tmp_path)
     assert len(store) == 0 and len(store.rejected) == 3
+    assert len(list((tmp_path / "quarantine").iterdir())) == 3 and not list(tmp_path.glob("?*.json"))
     with pytest.raises(SpecError):
         store.put(artifact_json[:-30])
+
+
+def test_a_controller_edited_in_the_store_is_quarantined_not_served(tmp_path, artifact_json):
+    """The digest covers the spec, not the controller: flipping the sign of one entry of K keeps
+    the file's digest right, and only the certificate re-check at load tells."""
+    store = ArtifactStore(tmp_path)
+    entry = store.put(artifact_json).entry
+    store.put_report(entry.digest, json.dumps({"digest": entry.digest, "passed": True,
+                                               "artifact_sha256": entry.sha256}))
+    edited = json.loads(artifact_json)
+    edited["controller"]["K"][0][0] = -edited["controller"]["K"][0][0]
+    (tmp_path / f"{entry.digest}.json").write_text(json.dumps(edited, indent=2) + "\n")
+    reloaded = ArtifactStore(tmp_path)
+    assert reloaded.get(entry.digest) is None and reloaded.report(entry.digest) is None
+    assert "certificate does not hold" in reloaded.rejected[0].reason
+    assert sorted(p.name.split(".")[0] for p in (tmp_path / "quarantine").iterdir()) == [
+        f"{tmp_path.name}-{entry.digest}"]
 
 
 def test_store_keeps_reports_of_stored_artifacts_only(tmp_path, artifact_json):
@@ -92,8 +110,17 @@ def test_store_keeps_reports_of_stored_artifacts_only(tmp_path, artifact_json):
         store.put_report("f" * 64, json.dumps({"digest": "f" * 64}))
     with pytest.raises(SpecError):
         store.put_report(digest, json.dumps({"digest": "e" * 64}))
-    store.put_report(digest, json.dumps({"digest": digest, "passed": True}))
+    with pytest.raises(SpecError):    # not bound to the artifact's bytes
+        store.put_report(digest, json.dumps({"digest": digest, "passed": True}))
+    with pytest.raises(SpecError):
+        store.put_report(digest, json.dumps({"digest": digest, "passed": True, "artifact_sha256": "0" * 64}))
+    sha256 = store.get(digest).sha256
+    store.put_report(digest, json.dumps({"digest": digest, "passed": True, "artifact_sha256": sha256}))
     assert json.loads(ArtifactStore(tmp_path).report(digest))["passed"] is True
+    # a report file of other bytes (left from before, or edited) is quarantined at load
+    (tmp_path / "reports" / f"{digest}.json").write_text(json.dumps({"digest": digest, "passed": True}))
+    reloaded = ArtifactStore(tmp_path)
+    assert reloaded.report(digest) is None and reloaded.get(digest) is not None
 
 
 # -- choice of worker ------------------------------------------------------------------------------

@@ -96,7 +96,7 @@ def prove_artifact(payload: bytes, *, expected_digest: str | None = None, truste
         ``rejected``: another digest than the one asked for, a missing or bad signature, a spec
         that does not validate, or a status claiming a proof whose certificate does not hold.
     """
-    from synth.pipeline import check_artifact
+    from synth.pipeline import check_artifact, normalise
     from synth.status import Status
 
     artifact = accept_artifact(payload)
@@ -109,14 +109,28 @@ def prove_artifact(payload: bytes, *, expected_digest: str | None = None, truste
             signer = trusted.check(ARTIFACT, payload, signature)
         except SignatureRefused as exc:
             raise ArtifactRejected(str(exc), digest=artifact.digest) from None
+    status = Status(artifact.status)
     try:
-        proof = check_artifact(artifact)
+        if status in (Status.OPTIMAL, Status.FEASIBLE, Status.INACCURATE) and artifact.controller:
+            margin = check_artifact(artifact)
+        else:
+            # Nothing to prove (infeasible, error: no controller): the spec must still be the
+            # kind's valid spec, the one its digest names.
+            margin = None
+            norm = normalise(artifact.spec, allow_local_files=False)
+            if norm.digest != artifact.digest or norm.kind.name != artifact.kind:
+                raise SpecError("artifact.spec", "does not normalise to the spec and kind it names")
     except SpecError as exc:
         raise ArtifactRejected(f"the artifact does not check: {exc}", digest=artifact.digest) from None
     except Exception as exc:   # a hostile artifact must not crash its reader
         raise ArtifactRejected(f"the certificate check failed: {type(exc).__name__}: {exc}",
                                digest=artifact.digest) from None
-    status = Status(artifact.status)
+    if margin is None:
+        if status.solved:
+            raise ArtifactRejected(f"the artifact says {status.value} but holds no controller to check",
+                                   digest=artifact.digest)
+        return ProvenArtifact(artifact, float("inf"), signer)
+    proof = margin
     if status.solved and not proof.proven:
         raise ArtifactRejected(
             f"the artifact says {status.value} but its certificate does not hold on its controller "

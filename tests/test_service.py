@@ -90,8 +90,8 @@ def test_request_artifact_equals_solve_artifact(client):
         a, b = served.artifact.to_dict()[block], local.to_dict()[block]
         assert a.keys() == b.keys()
         for name in a:
-            if isinstance(a[name], str):
-                assert a[name] == b[name]
+            if isinstance(a[name], str) or (isinstance(a[name], list) and all(isinstance(x, str) for x in a[name])):
+                assert a[name] == b[name]   # names, warnings
             elif isinstance(a[name], dict):
                 assert a[name].keys() == b[name].keys()
                 np.testing.assert_allclose([a[name][k] for k in a[name]], [b[name][k] for k in a[name]],
@@ -296,6 +296,7 @@ def _ask_async(endpoint: str, spec: dict, job: str, deadline_s: float = PATIENCE
     def run() -> None:
         try:
             with SynthClient((endpoint,)) as c:
+                box["client"] = c      # its cancel secret, for a test that cancels on its behalf
                 box["result"] = c.solve(spec, job=job, deadline_s=deadline_s)
         except BaseException as exc:
             box["error"] = exc
@@ -352,9 +353,14 @@ def test_full_queue_is_busy_and_cancel_stops_a_running_solve(small_server):
         assert info.value.error == "busy" and info.value.extra == {"queue_length": 1, "queue_limit": 1}
         # a stored spec is still answered while busy
         assert client.solve(PROBLEM).artifact.status == "optimal"
-        # cancel both: the waiting one leaves the queue, the running one's process is killed
-        assert client.cancel("long-2").stopped == "pending"
-        cancelled = client.cancel("long-1")
+        # another client cannot cancel them: the secret stays with the requester
+        for job in ("long-1", "long-2"):
+            with pytest.raises(ServiceError) as info:
+                client.cancel(job)
+            assert info.value.error == "forbidden"
+        # with the requester's secret: the waiting one leaves the queue, the running one's process is killed
+        assert client.cancel("long-2", secret=second_box["client"].cancel_secret("long-2")).stopped == "pending"
+        cancelled = client.cancel("long-1", secret=first_box["client"].cancel_secret("long-1"))
         assert cancelled.stopped == "running" and cancelled.state == "solving"
         assert cancelled.worker == small_server.zid
         first.join(PATIENCE_S), second.join(PATIENCE_S)
@@ -445,11 +451,13 @@ def test_request_cli_exit_codes_and_spec_files(server, tmp_path, capsys):
     assert main(["request", PROBLEM, "--set", '{"gamma": 1.2}', *ep, "--out", str(tmp_path / "i.json")]) == 2
     infeasible = json.loads((tmp_path / "i.json").read_text())
     assert infeasible["status"] == "infeasible" and server.store.get(infeasible["digest"]) is not None
-    # an unknown problem: exit 1 with the service's reason on one line
+    # an unknown problem: exit 1 with the reason on one line. The client computes the digest of
+    # what it asks for (it accepts only that), so it refuses before sending; the service's own
+    # `unknown_problem` is in test_bad_input_gets_an_error_reply_and_harms_nothing.
     capsys.readouterr()
     assert main(["request", "no-such-problem", *ep, "--out", str(tmp_path / "x.json")]) == 1
     err = capsys.readouterr().err
-    assert "unknown_problem" in err and len(err.strip().splitlines()) == 1
+    assert "no-such-problem" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x.json").exists()
 
 

@@ -177,3 +177,37 @@ def make_test_pki(directory: str | Path, *, workers: tuple[str, ...] = ("synth-w
         write_signing_key(directory / f"{name}.sign.key", directory / f"{name}.sign.pub")
     return TestPki(directory, directory / "ca.pem", router, worker_ids,
                    tuple(issue(n) for n in clients), tuple(issue(n) for n in intruders))
+
+
+def write_example_configs(pki: TestPki, endpoint: str = "tls/127.0.0.1:7447") -> list[Path]:
+    """Zenoh json5 configurations for the identities of `pki` (`--zenoh-config` files).
+
+    - ``router.json5``: a router listening on `endpoint` with mutual TLS and the access-control
+      list that lets only the workers of `pki` act as workers (`service.config.access_control`);
+    - ``<worker>.json5`` and ``<client>.json5`` (intruders too): client sessions that connect to
+      `endpoint` with their own certificate.
+
+    Returns the paths written. JSON is valid json5.
+    """
+    import json
+
+    from service.config import TlsFiles, access_control
+
+    written = []
+    router_tls = TlsFiles(pki.ca, pki.router.certificate, pki.router.private_key)
+    router = {"mode": "router", "listen": {"endpoints": [endpoint]},
+              "scouting": {"multicast": {"enabled": False}},
+              "transport": {"link": {"protocols": ["tls"], "tls": router_tls.zenoh_json()}},
+              "access_control": access_control([w.name for w in pki.workers])}
+    path = pki.directory / "router.json5"
+    path.write_text(json.dumps(router, indent=2) + "\n")
+    written.append(path)
+    for ident in (*pki.workers, *pki.clients, *pki.intruders):
+        tls = TlsFiles(pki.ca, ident.certificate, ident.private_key)
+        config = {"mode": "client", "connect": {"endpoints": [endpoint]},
+                  "scouting": {"multicast": {"enabled": False}},
+                  "transport": {"link": {"protocols": ["tls"], "tls": tls.zenoh_json()}}}
+        path = pki.directory / f"{ident.name}.json5"
+        path.write_text(json.dumps(config, indent=2) + "\n")
+        written.append(path)
+    return written

@@ -147,7 +147,7 @@ class SynthServer:
         self._deadline_thread: threading.Thread | None = None
         self._counter_lock = threading.Lock()
         self._counters = {"solved": 0, "store_hits": 0, "errors": 0, "published": 0, "forwarded": 0,
-                          "rejected": 0, "refused": 0}
+                          "rejected": 0, "refused": 0, "requester_checks": 0}
 
     # ------------------------------------------------------------------------------------------
     # life cycle
@@ -625,6 +625,7 @@ class SynthServer:
             return
         still_there = any(r.ok is not None for r in self.session.liveliness().get(keys.request_token_key(job),
                                                                                  timeout=5.0))
+        self._count("requester_checks")
         if still_there:
             return
         with self._lock:

@@ -6,7 +6,8 @@
 ca.pem, ca.key                     the test certificate authority (self-signed, ECDSA P-256)
 router.pem, router.key             the router's certificate: CN synth-router, SAN localhost/127.0.0.1/::1
 <name>.pem, <name>.key             one certificate per worker, client and intruder, CN = <name>
-<worker>.sign.key, <worker>.sign.pub   the worker's Ed25519 artifact-signing key pair (PEM)
+<worker>.sign.key, <worker>.sign.pub   the worker's Ed25519 artifact-signing key pair (PEM);
+                                   the router gets one too (`synth serve` as router is a worker)
 ```
 
 Every certificate is signed by the one CA, so an "intruder" completes the TLS handshake (it is
@@ -173,7 +174,7 @@ def make_test_pki(directory: str | Path, *, workers: tuple[str, ...] = ("synth-w
 
     router = issue(ROUTER_NAME)
     worker_ids = tuple(issue(n) for n in workers)
-    for name in workers:
+    for name in (ROUTER_NAME, *workers):   # `synth serve` as the router is a worker too
         write_signing_key(directory / f"{name}.sign.key", directory / f"{name}.sign.pub")
     return TestPki(directory, directory / "ca.pem", router, worker_ids,
                    tuple(issue(n) for n in clients), tuple(issue(n) for n in intruders))

@@ -56,7 +56,12 @@ from synth.proof import Proof, at_most, negative_definite, positive_definite
 from synth.status import Status
 
 STRICT = 1e-7           # strict LMIs are posed as <= -STRICT I (scaled by the data)
-MAX_STATES = 200        # an SDP in n(n+1)/2 + n m unknowns: refuse larger plants at parse time
+# Size limits, checked at parse time: the SDP has n(n+1)/2 + n m unknowns and an LMI of size
+# n + w + z, and Clarabel's memory grows about as n^4 (measured: 60 states 1.1 GB resident; 100 and
+# 150 states over 4 GiB, an allocation failing there). The service also bounds each solver
+# process's memory; these limits refuse the spec before anything is solved.
+MAX_STATES = 80
+MAX_CHANNELS = 80       # columns of B1 and B2, rows of C1, each
 GAIN_WARNING = 1e3      # ||K||_2 above this is reported as impractical (docs/riccati.md)
 SCALE_SEARCH_LOG10 = 6.0    # the gain bound's scale s is searched on [1e-6, 1e6] x ||X_opt||
 
@@ -106,6 +111,10 @@ def parse_spec(raw: dict) -> HinfStateFeedbackSpec:
     b1 = S.matrix(raw["B1"], "B1", rows=n)
     b2 = S.matrix(raw["B2"], "B2", rows=n)
     c1 = S.matrix(raw["C1"], "C1", cols=n)
+    for field, count in (("B1", b1.shape[1]), ("B2", b2.shape[1]), ("C1", c1.shape[0])):
+        if count > MAX_CHANNELS:
+            raise SpecError(field, f"{count} {'rows' if field == 'C1' else 'columns'} exceed the limit of "
+                            f"{MAX_CHANNELS} for this kind")
     d12 = S.matrix(raw["D12"], "D12", rows=c1.shape[0], cols=b2.shape[1])
     d11 = (S.matrix(raw["D11"], "D11", rows=c1.shape[0], cols=b1.shape[1]) if "D11" in raw
            else np.zeros((c1.shape[0], b1.shape[1])))

@@ -35,7 +35,10 @@ def number(raw: Any, field: str, *, low: float | None = None, high: float | None
     """A finite real number, optionally bounded: low <= x (or low < x with low_open) and x <= high."""
     if isinstance(raw, bool) or not isinstance(raw, (int, float)):
         raise SpecError(field, f"expected a number, got {type(raw).__name__}")
-    value = float(raw)
+    try:
+        value = float(raw)
+    except OverflowError:   # an integer beyond the range of a double (JSON allows any length)
+        raise SpecError(field, "is beyond the range of a double") from None
     if not math.isfinite(value):
         raise SpecError(field, f"must be finite, got {raw!r}")
     if integer and value != int(value):
@@ -45,6 +48,9 @@ def number(raw: Any, field: str, *, low: float | None = None, high: float | None
     if high is not None and value > high:
         raise SpecError(field, f"must be <= {high}, got {value}")
     return int(value) if integer else value
+
+
+_LARGEST_DOUBLE = int(np.finfo(float).max)
 
 
 def matrix(raw: Any, field: str, *, rows: int | None = None, cols: int | None = None,
@@ -61,6 +67,8 @@ def matrix(raw: Any, field: str, *, rows: int | None = None, cols: int | None = 
         for j, entry in enumerate(row):
             if isinstance(entry, bool) or not isinstance(entry, (int, float)):
                 raise SpecError(f"{field}[{i}][{j}]", f"expected a number, got {type(entry).__name__}")
+            if isinstance(entry, int) and abs(entry) > _LARGEST_DOUBLE:
+                raise SpecError(f"{field}[{i}][{j}]", "is beyond the range of a double")
             if not math.isfinite(entry):
                 raise SpecError(f"{field}[{i}][{j}]", f"must be finite, got {entry!r}")
     value = np.array(raw, dtype=float)

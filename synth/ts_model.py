@@ -227,6 +227,12 @@ class TSModel:
 
 # --- Validation ---------------------------------------------------------------------------------
 
+# Size limits, checked at parse time: every pair of rules gives an LMI (r^2 of them for r = 2^p
+# rules), each of a size growing with the states and channels; specs beyond these are refused
+# before anything is solved (the service also bounds each solver process's memory).
+MAX_STATES = 30        # states, and inputs / outputs / disturbances / performance outputs each
+MAX_PREMISES = 4       # 16 rules, 256 rule pairs
+
 
 def parse_premise(raw: Any, field: str, n_states: int | None = None) -> Premise:
     check_fields(raw, field, {"name", "function", "state", "min", "max"})
@@ -342,12 +348,23 @@ def parse_model(raw: Any, field: str = "model") -> TSModel:
     raw_rules = raw["rules"]
     if not isinstance(raw_rules, list) or not raw_rules:
         raise SpecError(f"{field}.rules", "expected a non-empty list of rules")
-    rules = tuple(_parse_rule(r, f"{field}.rules[{i}]") for i, r in enumerate(raw_rules))
-    _check_dimensions(rules, f"{field}.rules")
-    n = rules[0].A.shape[0]
     raw_premises = raw["premises"]
     if not isinstance(raw_premises, list):
         raise SpecError(f"{field}.premises", "expected a list of premises (empty for one rule)")
+    if len(raw_premises) > MAX_PREMISES:
+        raise SpecError(f"{field}.premises", f"{len(raw_premises)} premises exceed the limit of {MAX_PREMISES}")
+    if len(raw_rules) > 2 ** MAX_PREMISES:
+        raise SpecError(f"{field}.rules", f"{len(raw_rules)} rules exceed the limit of {2 ** MAX_PREMISES}")
+    rules = tuple(_parse_rule(r, f"{field}.rules[{i}]") for i, r in enumerate(raw_rules))
+    _check_dimensions(rules, f"{field}.rules")
+    n = rules[0].A.shape[0]
+    if n > MAX_STATES:
+        raise SpecError(f"{field}.rules[0].A", f"{n} states exceed the limit of {MAX_STATES} for T-S models")
+    for name in ("B", "C", "B1", "C1"):
+        value = rules[0].get(name)
+        count = None if value is None else (value.shape[1] if name.startswith("B") else value.shape[0])
+        if count is not None and count > MAX_STATES:
+            raise SpecError(f"{field}.rules[0].{name}", f"{count} channels exceed the limit of {MAX_STATES}")
     premises = tuple(parse_premise(p, f"{field}.premises[{k}]", n) for k, p in enumerate(raw_premises))
     names = [p.name for p in premises]
     if len(set(names)) != len(names):

@@ -65,11 +65,11 @@ class FakeWorker:
     queryables on the given keys answering `payload` at once. It counts the queries it gets."""
 
     def __init__(self, endpoint: str, zid: str, payload: bytes, keys_answered: tuple[str, ...],
-                 attachment: bytes | None = None, error: bytes | None = None):
+                 attachment: bytes | None = None, error: bytes | None = None, session=None):
         self.zid, self.payload, self.attachment, self.error = zid, payload, attachment, error
         self.queries: list[str] = []
         self._lock = threading.Lock()
-        self.session = plain_session(endpoint)
+        self.session = session if session is not None else plain_session(endpoint)
         self.entities = [self.session.declare_queryable(k.format(zid=zid), self._answer, complete=True)
                          for k in keys_answered]
         self.token = self.session.liveliness().declare_token(keys.worker_token_key(zid))
@@ -434,3 +434,35 @@ def test_a_solver_process_over_its_cpu_limit_is_reported_with_its_signal(tmp_pat
             assert info.value.error == "worker_crashed" and info.value.extra["signal"] == "SIGXCPU"
             assert "CPU-time limit of 1 s" in info.value.detail
             assert client.solve(PROBLEM).artifact.status == "optimal"   # a fresh process serves on
+
+
+def test_a_150_state_spec_is_refused_at_parse_time(server):
+    """The issue's 170 KB spec (a 150-state plant) grew a solver process to 3.4 GB: it is refused
+    before anything is solved, naming the field and the limit; the client refuses it even
+    before sending (it validates what it asks for)."""
+    from synth.errors import SpecError
+    from synth.riccati import MAX_STATES
+    spec = _slow_spec(n=150)
+    with plain_session(server.endpoint) as session:
+        (reply,) = list(session.get(keys.solve_key("custom"), payload=json.dumps(spec).encode(), timeout=PATIENCE_S))
+    body = json.loads(reply.err.payload.to_string())
+    assert body["error"] == "bad_request" and body["field"] == "A"
+    assert f"limit of {MAX_STATES}" in body["detail"] and "150 states" in body["detail"]
+    with SynthClient((server.endpoint,)) as client:
+        with pytest.raises(SpecError) as info:
+            client.solve(spec)
+    assert info.value.field == "A"
+
+
+def test_a_solve_beyond_the_memory_limit_ends_with_a_clear_error(tmp_path):
+    """Within the parse-time limits but beyond a small per-process memory limit: the allocation
+    fails inside the solver (numpy's MemoryError, or a native solver's abort), the requester is
+    told so, and a fresh process serves the next request."""
+    endpoint = loopback_endpoint()
+    with SynthServer(ServeOptions(tmp_path, listen=(endpoint,), workers=1, memory_mib=1024)) as srv:
+        with SynthClient((endpoint,)) as client:
+            with pytest.raises(ServiceError) as info:
+                client.solve(_slow_spec(n=70, seed=15), deadline_s=PATIENCE_S)
+            assert info.value.error in ("worker_crashed", "solve_failed"), info.value
+            assert "memory limit of 1024 MiB" in info.value.detail
+            assert client.solve(PROBLEM).artifact.status == "optimal"

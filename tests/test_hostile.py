@@ -390,11 +390,10 @@ def test_an_undeclared_copy_of_a_requesters_token_does_not_drop_its_request(serv
             token.undeclare()
         assert wait_until(lambda: server.counters["requester_checks"] > checked_before)   # it looked
         assert server.counters["abandoned"] == abandoned_before, server.counters   # and kept it
-        if thread.is_alive():
-            try:
-                box["client"].cancel("kept-1")
-            except ServiceError:
-                pass   # it ended in between
+        try:
+            watcher.cancel("kept-1", secret=box["client"].cancel_secret("kept-1"))
+        except ServiceError:
+            pass   # it ended in between: nothing left to cancel
     thread.join(PATIENCE_S)
     assert "result" in box or box["error"].error == "cancelled"
 

@@ -41,12 +41,14 @@ class FairIntake:
         Items all clients together may have waiting.
     name : str
         Prefix of the threads' names.
+    fair : bool, default True
+        False: one first-in first-out queue for everyone (for comparisons: `bench.bench_service`).
     """
 
-    def __init__(self, threads: int, per_client: int, total: int, name: str = "synth-intake"):
+    def __init__(self, threads: int, per_client: int, total: int, name: str = "synth-intake", fair: bool = True):
         if threads < 1 or per_client < 1 or total < 1:
             raise ValueError("threads, per_client and total must be >= 1")
-        self.per_client, self.total = per_client, total
+        self.per_client, self.total, self.fair = per_client, total, fair
         self._queues: dict[str, collections.deque[tuple[Callable[[], None], Callable[[], None] | None]]] = {}
         self._turn: collections.deque[str] = collections.deque()   # clients with work, in turn order
         self._waiting = 0
@@ -63,6 +65,8 @@ class FairIntake:
         with self._cond:
             if self._closing:
                 return False
+            if not self.fair:
+                client = ""
             queue = self._queues.get(client)
             internal = client == INTERNAL
             if not internal and (self._waiting >= self.total or (queue is not None and len(queue) >= self.per_client)):

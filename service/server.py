@@ -433,8 +433,9 @@ class SynthServer:
 
     def _on_solve(self, query, addressed: bool) -> None:
         """A solve query, on Zenoh's callback thread: only what costs nothing happens here (the
-        key, the payload's size before it is copied, the attachment); the rest is `_solve_work`
-        on the intake pool."""
+        key, the payload's size before it is copied, the attachment, and a request seen before
+        whose spec is stored: answered at once from the store); the rest is `_solve_work` on the
+        intake pool, so that no flood of new specs can make a store hit wait behind its parsing."""
         if not _addresses(query, "synth/workers/" if addressed else "synth/solve/"):
             return
         with self._errors_replied(query):
@@ -442,8 +443,27 @@ class SynthServer:
             payload = query.payload
             protocol.check_payload_size(len(payload) if payload is not None else 0, self.options.limits)
             attachment = protocol.parse_attachment(_bytes_of(query.attachment, protocol.MAX_ATTACHMENT_BYTES))
+            if self._known_store_hit(query):
+                return
             self._hand_off(query, attachment.client or "",
                            lambda: self._solve_work(query, addressed, attachment))
+
+    def _known_store_hit(self, query) -> bool:
+        """Answer a request whose bytes were seen before and whose spec is stored (the digest
+        cache and the store index: a hash and two look-ups)."""
+        try:
+            problem = keys.problem_of_solve_key(str(query.key_expr))
+        except SpecError:
+            return False   # the intake pool's parser gives the error reply
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        digest = self._digests.get(_DigestCache.key(problem, payload))
+        stored = self.store.get(digest) if digest is not None else None
+        if stored is None:
+            return False
+        job = protocol.parse_job(query.parameters.get(protocol.JOB_PARAMETER))
+        self._count("store_hits")
+        self._reply_ok(query, query.key_expr, self._served(stored), ReplyMeta(job, self.zid, Source.STORE))
+        return True
 
     def _solve_work(self, query, addressed: bool, attachment: protocol.RequestAttachment) -> None:
         """On the intake pool: read the request, take its digest (cached), answer from the store,
@@ -744,6 +764,9 @@ class SynthServer:
             self._send(replies)
 
 
+SWITCH_INTERVAL_S = 0.001
+
+
 def _import_kinds() -> None:
     """Import the catalog and every kind's module now, at start, so that no request pays for
     (or waits on) an import on a callback or intake thread."""
@@ -801,6 +824,9 @@ def serve_forever(options: ServeOptions) -> int:
                                 (DEFAULT_LISTEN.replace("tcp/", "tls/") if options.tls else DEFAULT_LISTEN,))
     for warning in listen_warnings(listen, options.tls, options.zenoh_config_file, options.authorised_workers):
         print(f"synth serve: warning: {warning}", file=sys.stderr, flush=True)
+    # Zenoh's callback threads answer store hits; the intake threads parse specs (CPU, holding the
+    # GIL). A shorter switch interval (1 ms instead of 5 ms) lets a callback thread in sooner.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         with SynthServer(options) as server:
             signing = f" signing_key={server.signer.public_key_hex[:16]}" if server.signer else ""

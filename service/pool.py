@@ -46,7 +46,8 @@ from service.protocol import ErrorCode
 
 @dataclasses.dataclass(frozen=True)
 class Task:
-    """One unit of work, named by `task_id`. `args` for SOLVE: {"target": name or spec dict,
+    """One unit of work, named by `task_id`. `args` for SOLVE: {"problem": key chunk, "payload":
+    the request's bytes} (what the server received) or {"target": name or spec dict,
     "overrides": dict|None}; for VERIFY: {"artifact": artifact dict}. `client`: whose request
     created it (pending tasks are taken by client in turn)."""
     task_id: str
@@ -183,7 +184,9 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
     import json
 
     from synth.backends import SolveOptions
-    from problems.catalog import resolve
+    from problems.catalog import names, resolve
+    from service.protocol import RequestLimits, ServiceError, read_solve_body
+    unbounded = RequestLimits(max_payload_bytes=1 << 40)   # the server checked the size
     from synth.errors import SpecError
     from synth.pipeline import solve
     from verify import verify_artifact
@@ -207,7 +210,13 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
         _set_cpu_budget(limits)
         try:
             if action == SOLVE:
-                problem, raw = resolve(args["target"], args.get("overrides"))
+                if "payload" in args:   # the request's bytes, as the server received them
+                    body = read_solve_body(args["problem"], args["payload"], unbounded, names())
+                    custom = args["problem"] == "custom"
+                    target, overrides = (body, None) if custom else (args["problem"], body)
+                else:
+                    target, overrides = args["target"], args.get("overrides")
+                problem, raw = resolve(target, overrides)
                 artifact = solve(raw, SolveOptions(progress=progress), problem=problem, allow_local_files=False)
                 conn.send(("done", task_id, artifact.to_json() + "\n"))
             elif action == VERIFY:
@@ -218,6 +227,8 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
                            "action"))
         except SpecError as exc:
             conn.send(("failed", task_id, ErrorCode.BAD_REQUEST.value, str(exc), exc.field))
+        except ServiceError as exc:
+            conn.send(("failed", task_id, exc.error, exc.detail, exc.extra.get("field")))
         except MemoryError:
             error = ErrorCode.SOLVE_FAILED if action == SOLVE else ErrorCode.VERIFY_FAILED
             limit = f"the memory limit of {limits.memory_mib} MiB" if limits.memory_mib else "the memory available"

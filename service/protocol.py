@@ -413,12 +413,38 @@ def parse_solve_request(key: str, parameters: Mapping[str, str], payload: bytes,
     object (the spec); a catalog request takes nothing or a JSON object (the overrides). The
     spec itself is validated later, by the kind (`synth.pipeline.normalise`).
     """
+    envelope = parse_solve_envelope(key, parameters, len(payload), limits)
+    body = read_solve_body(envelope.problem, payload, limits, problems)
+    return SolveRequest(envelope.problem, body, envelope.job, envelope.deadline_s, bytes(payload))
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveEnvelope:
+    """What a solve query says outside its payload: the problem, the job id, the deadline."""
+    problem: str
+    job: str
+    deadline_s: float
+
+    def parameters(self) -> dict[str, str]:
+        return request_parameters(self.job, self.deadline_s)
+
+
+def parse_solve_envelope(key: str, parameters: Mapping[str, str], payload_size: int,
+                         limits: RequestLimits) -> SolveEnvelope:
+    """The key, the parameters and the payload's size of a solve query (no JSON is read)."""
     try:
         problem = keys.problem_of_solve_key(key)
     except SpecError as exc:
         raise ServiceError.from_spec_error(exc) from None
     job = parse_job(parameters.get(JOB_PARAMETER))
     deadline_s = parse_deadline(parameters.get(DEADLINE_PARAMETER), limits)
+    check_payload_size(payload_size, limits)
+    return SolveEnvelope(problem, job, deadline_s)
+
+
+def read_solve_body(problem: str, payload: bytes, limits: RequestLimits, problems: Collection[str]) -> dict | None:
+    """The JSON body of a solve query for `problem`: the full spec (``custom``) or the overrides
+    of a catalog problem (None for none); raises `ServiceError`."""
     check_payload_size(len(payload), limits)
     body = load_json_body(payload, limits) if payload.strip() else None
     if problem == keys.CUSTOM:
@@ -430,7 +456,7 @@ def parse_solve_request(key: str, parameters: Mapping[str, str], payload: bytes,
                            f"{', '.join(problems)} (or use synth/solve/custom)", field="problem")
     elif body is not None and not isinstance(body, dict):
         raise ServiceError(ErrorCode.BAD_REQUEST, "payload: overrides must be a JSON object", field="payload")
-    return SolveRequest(problem, body, job, deadline_s, bytes(payload))
+    return body
 
 
 @dataclasses.dataclass(frozen=True)

@@ -48,6 +48,7 @@ from service.config import DEFAULT_LISTEN, ServeOptions, listen_warnings, zenoh_
 from service.intake import INTERNAL, FairIntake
 from service.jobs import SOLVE, VERIFY, JobTable
 from service.pool import Task, TaskOutcome, WorkerPool
+from service.readers import SpecReaders
 from service.protocol import ErrorCode, ReplyMeta, ServiceError, Source
 from service.signing import ARTIFACT, REPORT, Signer, TrustedKeys
 from service.store import ArtifactStore, StoredArtifact
@@ -130,6 +131,7 @@ class SynthServer:
         self.store: ArtifactStore | None = None
         self.pool: WorkerPool | None = None
         self.intake: FairIntake | None = None
+        self.readers: SpecReaders | None = None
         self.session = None
         self.zid: str | None = None
         self.signer = Signer.from_file(options.signing_key) if options.signing_key else None
@@ -176,6 +178,7 @@ class SynthServer:
             self.zid = str(self.session.zid())
             self._table.worker = self.zid
             self.pool.start(wait_ready=True)
+            self.readers = SpecReaders(self.options.intake_threads, self.options.limits)
             self.intake = FairIntake(self.options.intake_threads, self.options.intake_pending,
                                      4 * self.options.intake_pending)
             self._json = zenoh.Encoding.APPLICATION_JSON
@@ -230,6 +233,8 @@ class SynthServer:
         self._entities.clear()
         if self.intake is not None:
             self.intake.close()   # work that never ran answers `unavailable` (its cancel)
+        if self.readers is not None:
+            self.readers.close()
         if self.pool is not None:
             self.pool.close()   # running tasks end as `unavailable` through _on_outcome
         with self._lock:
@@ -474,11 +479,15 @@ class SynthServer:
         Zenoh delivered the query (to one worker or to several, which happens across routers). On
         the addressed key it always works itself."""
         self._refuse_if_closing()
-        request = self._parse_solve(query)
-        cache_key = _DigestCache.key(request.problem, request.payload)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        request = protocol.parse_solve_envelope(str(query.key_expr), query.parameters, len(payload),
+                                                self.options.limits)
+        cache_key = _DigestCache.key(request.problem, payload)
         digest = self._digests.get(cache_key)
         if digest is None:
-            digest = self._digest_of(request)
+            # JSON, catalog, the kind's validation and the digest: in a reader process
+            # (`service.readers`), never on a thread of this one.
+            digest = self.readers.digest(request.problem, payload)
             self._digests.put(cache_key, digest)
         stored = self.store.get(digest)
         if stored is not None:
@@ -489,29 +498,11 @@ class SynthServer:
         if not addressed:
             owner = self.owner_of(digest)
             if owner != self.zid:
-                self._forward(query, request, digest, owner, attachment)
+                self._forward(query, request, payload, digest, owner, attachment)
                 return
-        self._solve_here(query, request, digest, attachment)
+        self._solve_here(query, request, payload, digest, attachment)
 
-    def _parse_solve(self, query) -> protocol.SolveRequest:
-        """Where a solve request is accepted: key, parameters, size, JSON (`service.protocol`)."""
-        from problems import catalog
-
-        payload = query.payload.to_bytes() if query.payload is not None else b""
-        return protocol.parse_solve_request(str(query.key_expr), query.parameters, payload,
-                                            self.options.limits, catalog.names())
-
-    @staticmethod
-    def _digest_of(request: protocol.SolveRequest) -> str:
-        """The digest of the requested spec: resolved from the catalog, validated by its kind
-        (`SpecError` naming the field), with local file names refused."""
-        from problems import catalog
-        from synth import pipeline
-
-        _, raw_spec = catalog.resolve(request.target, request.overrides)
-        return pipeline.normalise(raw_spec, allow_local_files=False).digest
-
-    def _forward(self, query, request: protocol.SolveRequest, digest: str, owner: str,
+    def _forward(self, query, request: protocol.SolveEnvelope, payload: bytes, digest: str, owner: str,
                  attachment: protocol.RequestAttachment) -> None:
         """Ask the owner on `synth/workers/<owner>/solve/<problem>`, prove its answer
         (`service.trust.prove_artifact`: the digest asked for, the signature if this server
@@ -542,7 +533,7 @@ class SynthServer:
                         query.reply(query.key_expr, payload, encoding=self._json, attachment=attached)
                         _drop(query)
                         return
-                self._solve_here(query, request, digest, attachment)
+                self._solve_here(query, request, payload, digest, attachment)
 
         def on_done() -> None:
             self.intake.submit(INTERNAL, relay, lambda: self._reply_error(
@@ -554,7 +545,7 @@ class SynthServer:
         # The cancel secret is not passed on: the owner gets a request only this server can
         # stop (through its own deadline); cancelling the relayed job cancels it here.
         self.session.get(zenoh.Selector(keys.worker_solve_key(owner, request.problem), request.parameters()),
-                         zenoh.handlers.Callback(on_reply, on_done), payload=request.payload or None,
+                         zenoh.handlers.Callback(on_reply, on_done), payload=payload or None,
                          encoding=self._json, attachment=forwarded_attachment,
                          timeout=request.deadline_s + 5.0)
 
@@ -570,10 +561,10 @@ class SynthServer:
                   file=sys.stderr)
             return False
 
-    def _solve_here(self, query, request: protocol.SolveRequest, digest: str,
+    def _solve_here(self, query, request: protocol.SolveEnvelope, payload: bytes, digest: str,
                     attachment: protocol.RequestAttachment) -> None:
         self._submit(jobs.Request(SOLVE, digest, request.problem, request.job, query, str(query.key_expr),
-                                  request.deadline_s, {"target": request.target, "overrides": request.overrides},
+                                  request.deadline_s, {"problem": request.problem, "payload": payload},
                                   attachment.client or "", attachment.cancel_secret_sha256),
                      watched=attachment.watched)
 

@@ -169,6 +169,17 @@ def _die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=_poll_parent, args=(parent_pid,), daemon=True).start()
 
 
+def name_process(name: bytes) -> None:
+    """Set the process's name as `ps` and /proc/<pid>/comm show it (Linux; at most 15 bytes), so
+    that solver and reader processes can be told apart from outside."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL(None).prctl(15, ctypes.c_char_p(name[:15]), 0, 0, 0)   # PR_SET_NAME = 15
+        except (OSError, AttributeError):
+            pass
+
+
 def _poll_parent(parent_pid: int) -> None:
     while True:
         time.sleep(0.5)
@@ -179,6 +190,7 @@ def _poll_parent(parent_pid: int) -> None:
 def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits()) -> None:
     """Loop of one worker process: receive a task, run it through the spine, send the result."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the server handles Ctrl-C and stops us
+    name_process(b"synth-solver")
     _die_with_parent(parent_pid)
     _apply_memory_limit(limits)
     import json

@@ -28,7 +28,8 @@ from service.protocol import ErrorCode, RequestLimits, ServiceError
 
 def _reader_main(conn, parent_pid: int, limits: RequestLimits, memory_mib: int | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from service.pool import ProcessLimits, _apply_memory_limit, _die_with_parent
+    from service.pool import ProcessLimits, _apply_memory_limit, _die_with_parent, name_process
+    name_process(b"synth-reader")
     _die_with_parent(parent_pid)
     _apply_memory_limit(ProcessLimits(memory_mib=memory_mib, cpu_s_per_task=None, nice=10))
     from problems import catalog

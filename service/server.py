@@ -524,13 +524,13 @@ class SynthServer:
 
         def relay() -> None:   # on the intake pool: the proof may take milliseconds
             with self._errors_replied(query):
-                for ok, payload, attached in replies:
+                for ok, answer, attached in replies:
                     if not ok:
-                        query.reply_err(payload, encoding=self._json)
+                        query.reply_err(answer, encoding=self._json)
                         _drop(query)
                         return
-                    if self._relayable(payload, attached, digest, owner):
-                        query.reply(query.key_expr, payload, encoding=self._json, attachment=attached)
+                    if self._relayable(answer, attached, digest, owner):
+                        query.reply(query.key_expr, answer, encoding=self._json, attachment=attached)
                         _drop(query)
                         return
                 self._solve_here(query, request, payload, digest, attachment)

@@ -209,7 +209,8 @@ def test_the_server_proves_a_forwarded_answer_before_relaying_it(server):
                                        timeout=PATIENCE_S))
         assert attacker.queries == [keys.worker_solve_key(fake, PROBLEM)]
     (reply,) = replies
-    assert reply.ok is not None and reply.ok.payload.to_bytes() != forged
+    assert reply.ok is not None, reply.err.payload.to_string()
+    assert reply.ok.payload.to_bytes() != forged
     assert prove_artifact(reply.ok.payload.to_bytes(), expected_digest=digest).margin < 0
     assert server.counters["rejected"] == rejected_before + 1
 

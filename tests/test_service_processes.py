@@ -29,13 +29,13 @@ def synth(*args: str, timeout_s: float = PATIENCE_S) -> subprocess.CompletedProc
 
 
 def solver_pids(pid: int) -> set[int]:
-    """The solver processes of a server (Linux /proc): its children started by multiprocessing's
-    spawn (not its resource tracker)."""
+    """The solver processes of a server (Linux /proc): its children that name themselves
+    `synth-solver` (`service.pool.name_process`; not its spec readers, nor multiprocessing's
+    resource tracker)."""
     found = set()
     for task in Path(f"/proc/{pid}/task").iterdir():
         for child in (task / "children").read_text().split():
-            cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
-            if b"spawn_main" in cmdline:
+            if Path(f"/proc/{child}/comm").read_text().strip() == "synth-solver":
                 found.add(int(child))
     return found
 

@@ -218,3 +218,110 @@ def _slow_spec(n: int = 40, seed: int = 0) -> dict:
             "B1": rng.standard_normal((n, 2)).tolist(), "B2": rng.standard_normal((n, 2)).tolist(),
             "C1": np.vstack([np.eye(n)[:3], np.zeros((2, n))]).tolist(),
             "D12": np.vstack([np.zeros((3, 2)), 0.5 * np.eye(2)]).tolist()}
+
+
+# -- security parts without a network -----------------------------------------------------------
+def test_signatures_verify_only_the_exact_bytes_by_a_trusted_key(tmp_path):
+    from service.pki import write_signing_key
+    from service.signing import ARTIFACT, REPORT, SignatureRefused, Signer, TrustedKeys
+    for name in ("a", "b"):
+        write_signing_key(tmp_path / f"{name}.key", tmp_path / f"{name}.pub")
+    signer = Signer.from_file(tmp_path / "a.key")
+    trusted = TrustedKeys.from_files([tmp_path / "a.pub"])
+    payload = b'{"schema": "synth.controller/1"}\n'
+    signature = signer.sign(ARTIFACT, payload)
+    assert trusted.check(ARTIFACT, payload, signature) == signer.public_key_hex
+    for what, data, sig in ((ARTIFACT, payload + b" ", signature),          # other bytes
+                            (REPORT, payload, signature),                   # another kind of object
+                            (ARTIFACT, payload, None),                      # unsigned
+                            (ARTIFACT, payload, Signer.from_file(tmp_path / "b.key").sign(ARTIFACT, payload)),
+                            (ARTIFACT, payload, {**signature, "sig": "00" * 64}),
+                            (ARTIFACT, payload, {**signature, "alg": "rsa"})):
+        with pytest.raises(SignatureRefused):
+            trusted.check(what, data, sig)
+    with pytest.raises(SpecError) as info:
+        Signer.from_file(tmp_path / "a.pub")
+    assert info.value.field == "signing_key"
+
+
+def test_the_intake_pool_takes_clients_in_turn_and_bounds_each():
+    from service.intake import FairIntake
+    intake = FairIntake(threads=1, per_client=3, total=5)
+    gate, order, done = threading.Event(), [], threading.Semaphore(0)
+
+    def item(name):
+        def run():
+            order.append(name)
+            done.release()
+        return run
+    try:
+        assert intake.submit("x", gate.wait)                 # holds the one thread
+        assert all(intake.submit("flood", item(f"f{i}")) for i in range(3))
+        assert not intake.submit("flood", item("f3"))        # its share is full
+        assert intake.submit("honest", item("h0"))
+        assert not intake.submit("other", item("o0"))        # the pool is full (5 waiting)
+        gate.set()
+        for _ in range(4):
+            assert done.acquire(timeout=PATIENCE_S)
+        assert order == ["f0", "h0", "f1", "f2"] and intake.refused == 2
+    finally:
+        gate.set()
+        intake.close()
+
+
+def test_the_solver_pool_takes_the_client_with_the_fewest_running_first():
+    from service.pool import SOLVE, Task, WorkerPool, _Slot
+    pool = WorkerPool(2, on_outcome=lambda outcome: None)
+    pool._slots = [_Slot(0, task=Task("r1", SOLVE, {}, "flood")), _Slot(1)]
+    pool._pending.extend([Task("f2", SOLVE, {}, "flood"), Task("f3", SOLVE, {}, "flood"), Task("h1", SOLVE, {}, "honest")])
+    assert pool._fair_next().task_id == "h1"
+    pool._slots[1].task = Task("h1", SOLVE, {}, "honest")
+    pool._pending.remove(pool._pending[2])
+    assert pool._fair_next().task_id == "f2"
+
+
+def test_process_exits_are_described_with_their_signal_and_limit():
+    from service.pool import ProcessLimits, describe_exit
+    limits = ProcessLimits(memory_mib=1024, cpu_s_per_task=2.0)
+    assert "SIGXCPU" in describe_exit(-24, limits) and "CPU-time limit of 2 s" in describe_exit(-24, limits)
+    assert "SIGABRT" in describe_exit(-6, limits) and "memory limit of 1024 MiB" in describe_exit(-6, limits)
+    assert "exited with code 3" in describe_exit(3, limits) and "could not be read" in describe_exit(None, limits)
+
+
+def test_access_control_admits_only_the_named_workers_and_tls_is_mutual(tmp_path):
+    from service.config import TlsFiles, access_control, is_loopback_endpoint, listen_warnings, zenoh_config
+    from service.pki import make_test_pki
+    acl = access_control(["w1", "w2"])
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert subjects["workers"]["cert_common_names"] == ["w1", "w2"]
+    rules = {r["id"]: r for r in acl["rules"]}
+    client_rules = next(p["rules"] for p in acl["policies"] if p["subjects"] == ["clients"])
+    for rule in client_rules:   # clients never declare queryables or worker tokens, never put
+        assert not {"declare_queryable", "put", "delete"} & set(rules[rule]["messages"]) or \
+            rules[rule]["flows"] == ["egress"]
+        if "liveliness_token" in rules[rule]["messages"] and rules[rule]["flows"] == ["ingress"]:
+            assert rules[rule]["key_exprs"] == ["synth/requests/*"]
+    pki = make_test_pki(tmp_path, workers=("w1",), clients=(), intruders=())
+    tls = TlsFiles(pki.ca, pki.router.certificate, pki.router.private_key)
+    config = zenoh_config(tls=tls, authorised_workers=("w1",))
+    assert json.loads(config.get_json("listen/endpoints")) == ["tls/127.0.0.1:7447"]
+    assert json.loads(config.get_json("transport/link/tls/enable_mtls")) is True
+    assert json.loads(config.get_json("transport/link/protocols")) == ["tls"]
+    assert json.loads(config.get_json("access_control/enabled")) is True
+    assert is_loopback_endpoint("tcp/127.0.0.1:7447") and is_loopback_endpoint("tls/[::1]:1")
+    assert not is_loopback_endpoint("tcp/0.0.0.0:7447") and not is_loopback_endpoint("tcp/[::]:7447")
+    assert listen_warnings(("tcp/127.0.0.1:7447",), None, None, ()) == []
+    assert "without TLS" in listen_warnings(("tcp/0.0.0.0:7447",), None, None, ())[0]
+    assert "no access control" in listen_warnings(("tls/0.0.0.0:7447",), tls, None, ())[0]
+    assert listen_warnings(("tls/0.0.0.0:7447",), tls, None, ("w1",)) == []
+
+
+def test_serve_warns_when_it_listens_beyond_loopback_without_tls(tmp_path):
+    """The warning is printed before the server starts (here it then fails on purpose: an
+    address it cannot bind, so nothing listens anywhere)."""
+    out = subprocess.run([sys.executable, "-m", "synth.cli", "serve", "--store", str(tmp_path), "--workers", "1",
+                          "--listen", "tcp/192.0.2.1:7447"], capture_output=True, text=True,
+                         timeout=PATIENCE_S, cwd=ROOT)
+    assert "warning: listening beyond loopback on tcp/192.0.2.1:7447 without TLS" in out.stderr
+    assert out.returncode != 0

@@ -132,12 +132,7 @@ def request_digest(problem: str, body: Any) -> str:
         choose a worker, never as the artifact's identity (`expected_digest` is that).
     """
     try:
-        from problems.catalog import resolve
-        from synth import pipeline
-        target = body if problem == keys.CUSTOM else problem
-        overrides = None if problem == keys.CUSTOM else body
-        _, raw = resolve(target, overrides)
-        return pipeline.normalise(raw).digest
+        return expected_digest(problem, body)
     except Exception:
         return hashlib.sha256(f"{problem}/{canonical_json(body)}".encode()).hexdigest()
 
@@ -164,9 +159,7 @@ def expected_digest(problem: str, body: Any) -> str:
     """
     from problems.catalog import resolve
     from synth import pipeline
-    target = body if problem == keys.CUSTOM else problem
-    overrides = None if problem == keys.CUSTOM else body
-    _, raw = resolve(target, overrides)
+    _, raw = resolve(*protocol.target_and_overrides(problem, body))
     return pipeline.normalise(raw, allow_local_files=False).digest
 
 

@@ -180,6 +180,18 @@ def name_process(name: bytes) -> None:
             pass
 
 
+def receive(conn):
+    """The messages a worker or reader process gets, until the server closes the pipe or sends None."""
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        yield message
+
+
 def _poll_parent(parent_pid: int) -> None:
     while True:
         time.sleep(0.5)
@@ -197,7 +209,7 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
 
     from synth.backends import SolveOptions
     from problems.catalog import names, resolve
-    from service.protocol import RequestLimits, ServiceError, read_solve_body
+    from service.protocol import RequestLimits, ServiceError, read_solve_body, target_and_overrides
     unbounded = RequestLimits(max_payload_bytes=1 << 40)   # the server checked the size
     from synth.errors import SpecError
     from synth.pipeline import solve
@@ -207,14 +219,7 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
     except ImportError:
         pass
     conn.send(("ready",))
-    while True:
-        try:
-            message = conn.recv()
-        except (EOFError, OSError):
-            return
-        if message is None:
-            return
-        task_id, action, args = message
+    for task_id, action, args in receive(conn):
 
         def progress(stage: str, done: int, total: int, _task_id=task_id) -> None:
             conn.send(("progress", _task_id, str(stage), int(done), int(total)))
@@ -224,8 +229,7 @@ def _worker_main(conn, parent_pid: int, limits: ProcessLimits = ProcessLimits())
             if action == SOLVE:
                 if "payload" in args:   # the request's bytes, as the server received them
                     body = read_solve_body(args["problem"], args["payload"], unbounded, names())
-                    custom = args["problem"] == "custom"
-                    target, overrides = (body, None) if custom else (args["problem"], body)
+                    target, overrides = target_and_overrides(args["problem"], body)
                 else:
                     target, overrides = args["target"], args.get("overrides")
                 problem, raw = resolve(target, overrides)

@@ -442,6 +442,12 @@ def parse_solve_envelope(key: str, parameters: Mapping[str, str], payload_size: 
     return SolveEnvelope(problem, job, deadline_s)
 
 
+def target_and_overrides(problem: str, body: dict | None) -> tuple[str | dict | None, dict | None]:
+    """What `problems.catalog.resolve` takes for a solve of `problem` with this body: the spec
+    and no overrides for ``custom``, else the name and the body as overrides."""
+    return (body, None) if problem == keys.CUSTOM else (problem, body)
+
+
 def read_solve_body(problem: str, payload: bytes, limits: RequestLimits, problems: Collection[str]) -> dict | None:
     """The JSON body of a solve query for `problem`: the full spec (``custom``) or the overrides
     of a catalog problem (None for none); raises `ServiceError`."""

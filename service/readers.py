@@ -28,7 +28,7 @@ from service.protocol import ErrorCode, RequestLimits, ServiceError
 
 def _reader_main(conn, parent_pid: int, limits: RequestLimits, memory_mib: int | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from service.pool import ProcessLimits, _apply_memory_limit, _die_with_parent, name_process
+    from service.pool import ProcessLimits, _apply_memory_limit, _die_with_parent, name_process, receive
     name_process(b"synth-reader")
     _die_with_parent(parent_pid)
     _apply_memory_limit(ProcessLimits(memory_mib=memory_mib, cpu_s_per_task=None, nice=10))
@@ -40,19 +40,10 @@ def _reader_main(conn, parent_pid: int, limits: RequestLimits, memory_mib: int |
         kinds.get(name)
     problems = catalog.names()
     conn.send(("ready",))
-    while True:
-        try:
-            message = conn.recv()
-        except (EOFError, OSError):
-            return
-        if message is None:
-            return
-        problem, payload = message
+    for problem, payload in receive(conn):
         try:
             body = protocol.read_solve_body(problem, payload, limits, problems)
-            target = body if problem == "custom" else problem
-            overrides = None if problem == "custom" else body
-            _, raw = catalog.resolve(target, overrides)
+            _, raw = catalog.resolve(*protocol.target_and_overrides(problem, body))
             conn.send(("ok", pipeline.normalise(raw, allow_local_files=False).digest))
         except ServiceError as exc:
             conn.send(("error", exc.to_dict()))

@@ -405,6 +405,20 @@ def test_reader_rejects_unclosed_matrix_and_unknown_case(tmp_path):
         load_case("case5700")
 
 
+def test_a_parsed_case_is_kept_by_its_text_and_each_caller_gets_its_own_arrays(tmp_path):
+    first = load_case("case14")
+    first.bus[1, PD] = 1e6                       # what one caller does to its arrays...
+    again = load_case("case14")
+    assert again.bus[1, PD] == 21.7              # ...the next caller never sees (case14.m, bus 2)
+    assert again.sha256 == first.sha256 and again.bus is not first.bus
+    path = tmp_path / "mine.m"
+    path.write_text(_case_text("mpc.baseMVA = 100;", "mpc.baseMVA = 100;"))
+    assert load_case(str(path)).base_mva == 100
+    path.write_text(_case_text("mpc.baseMVA = 100;", "mpc.baseMVA = 50;"))
+    edited = load_case(str(path))                # an edited file is parsed again
+    assert edited.base_mva == 50 and edited.sha256 != first.sha256
+
+
 # --- the command line (synth powerflow), through synth.powerflow_cli --------------------------
 def _run_cli(argv, capsys):
     import argparse

@@ -9,6 +9,8 @@ cases only (`is_shipped`).
 """
 from __future__ import annotations
 
+import dataclasses
+import functools
 import pathlib
 import re
 
@@ -82,7 +84,24 @@ def load_case(name_or_path: str | pathlib.Path) -> MatpowerCase:
         text = path.read_text(encoding="utf-8", errors="replace")
     except OSError as exc:
         raise SpecError("case", f"cannot read {path}: {exc}") from exc
-    return parse_case(text, name=path.stem, source=str(path))
+    return _parse_kept(text, name=path.stem, source=str(path))
+
+
+PARSED_CASES_KEPT = 8   # the shipped cases and a few more: each a few hundred kB of arrays
+
+
+@functools.lru_cache(maxsize=PARSED_CASES_KEPT)
+def _parsed(text: str, name: str, source: str) -> MatpowerCase:
+    return parse_case(text, name=name, source=source)
+
+
+def _parse_kept(text: str, *, name: str, source: str) -> MatpowerCase:
+    # Parsing is most of the cost of reading a spec that names a grid (case2869pegase: about
+    # 0.2 s), and a service reads many specs on the same few grids. The file is read every time
+    # and the parse is kept by its text, so an edited file is parsed again; the caller gets its
+    # own arrays, so nothing it does can change what the next caller gets. Errors are not kept.
+    case = _parsed(text, name, source)
+    return dataclasses.replace(case, bus=case.bus.copy(), gen=case.gen.copy(), branch=case.branch.copy())
 
 
 def load_checked_case(case: str, expected_sha256: str | None = None) -> MatpowerCase:

@@ -174,3 +174,48 @@ def test_the_request_parser_ends_in_json_or_bad_request(payload):
 def test_the_fuzz_reaches_every_kind():
     """The mutated specs come from every kind's catalog problems (so no kind goes unfuzzed)."""
     assert {spec["kind"] for spec in SPECS.values()} == set(kinds.names())
+
+
+
+# ----------------------------------------------------------------------------------------------
+# the size limits: each kind refuses a problem too large at parse time, naming the field and
+# the limit (a solve of such a problem would grow a solver process beyond any memory limit)
+# ----------------------------------------------------------------------------------------------
+def _eye(n: int) -> list[list[float]]:
+    return [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+
+
+def _ts_rules(n: int, count: int) -> list[dict]:
+    return [{"A": _eye(n), "B": [[1.0]] * n, "C": [[1.0] + [0.0] * (n - 1)]} for _ in range(count)]
+
+
+# what is made too large: (catalog spec, its edit, the field named, the limit said)
+OVERSIZED = {
+    "riccati states": ("hinf-sf-4state", lambda r: r.update(A=_eye(81)), "A", "limit of 80"),
+    "riccati channels": ("hinf-sf-4state", lambda r: r.update(B1=[[0.0] * 81 for _ in r["A"]]), "B1",
+                         "limit of 80"),
+    "output feedback states": ("hinf-ofb-2mass", lambda r: r.update(A=_eye(61)), "A", "limit of 60"),
+    "robot links": ("zasadzinski-2dof", lambda r: r.update(n_links=21), "n_links", "20"),
+    "T-S premises": ("zerar-ts-case1", lambda r: r["model"].update(premises=r["model"]["premises"] * 5),
+                     "model.premises", "limit of 4"),
+    "T-S states": ("zerar-ts-case1", lambda r: r["model"].update(rules=_ts_rules(31, 2)), "model.rules[0].A",
+                   "limit of 30"),
+    "T-S PDC states": ("zerar-pdc-hinf", lambda r: r["model"].update(rules=_ts_rules(31, 2)),
+                       "model.rules[0].A", "limit of 30"),
+    "placement devices": ("lakdja-ieee57-tcsc", lambda r: r.update(devices=11), "devices", "10"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OVERSIZED))
+def test_each_kind_refuses_a_problem_beyond_its_size_limit_naming_the_field(case):
+    name, edit, field, limit = OVERSIZED[case]
+    raw = copy.deepcopy(SPECS[name])
+    pipeline.normalise(copy.deepcopy(raw), allow_local_files=False)     # the spec itself is fine
+    edit(raw)
+    with pytest.raises(SpecError) as info:
+        pipeline.normalise(raw, allow_local_files=False)
+    assert info.value.field == field and limit in info.value.reason, info.value
+
+
+def test_the_size_limits_cover_every_kind():
+    assert {SPECS[name]["kind"] for name, *_ in OVERSIZED.values()} == set(kinds.KINDS)

@@ -339,6 +339,7 @@ def test_nobody_cancels_another_clients_job(server):
         assert isinstance(status.running, int) and "victim-1" not in json.dumps(status.to_dict())
         assert "store_dir" not in status.to_dict()
         # the requester itself can
+        assert "error" not in box and "result" not in box, (box, server.counters)   # still waiting
         assert box["client"].cancel("victim-1").cancelled
     thread.join(PATIENCE_S)
     assert box["error"].error == "cancelled"

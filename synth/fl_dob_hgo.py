@@ -122,7 +122,8 @@ OPTIONAL = {"arm_sha256", "K1", "K2", "controller_region", "h1", "h2", "observer
 
 def parse_spec(raw: Mapping) -> FlDobHgoSpec:
     S.check_fields(raw, "", REQUIRED, OPTIONAL)
-    raw = {k: v for k, v in raw.items() if v is not None}      # the normalised form writes absent as null
+    # the normalised form writes an absent optional field as null; a null required field stays (and is refused)
+    raw = {k: v for k, v in raw.items() if v is not None or k in REQUIRED}
     arm = arm_from_spec(raw)
     n = arm.n
     p = _gains(raw["p"], "p", n)

@@ -48,6 +48,7 @@ from synth.status import Status
 
 STRICT = 1e-7               # strict LMIs are posed as <= -STRICT I
 GAMMA_FLOOR = 1e3 * STRICT  # levels closer to zero than this are not resolved (the -gamma I blocks vs STRICT)
+MAX_CHANNELS = 60           # inputs w, u and outputs z, y each
 MAX_STATES = 60             # an SDP with (2n + w + z)^2 entries: refuse larger plants at parse time
 DEFAULT_GAMMA_MARGIN_REL = 5e-4
 WELL_POSED_RCOND = 1e-12    # I + Dc0 D22 must be invertible
@@ -79,7 +80,7 @@ MATRICES = ("A", "B1", "B2", "C1", "C2", "D11", "D12", "D21", "D22")
 def parse_spec(raw: dict) -> HinfOutputFeedbackSpec:
     """The nine blocks (D11, D22 zero when omitted), or `plant` {A, B, C, D} with `ncon` and
     `nmeas` as hinfsyn takes them (synth.lti.parse_plant), and the design knobs."""
-    m = parse_plant(raw, measured=True, max_states=MAX_STATES, knobs={"gamma", "gamma_margin_rel"})
+    m = parse_plant(raw, measured=True, max_states=MAX_STATES, max_channels=MAX_CHANNELS, knobs={"gamma", "gamma_margin_rel"})
     gamma = S.number(raw["gamma"], "gamma", low=0.0, low_open=True) if raw.get("gamma") is not None else None
     margin = S.number(raw.get("gamma_margin_rel", DEFAULT_GAMMA_MARGIN_REL), "gamma_margin_rel",
                       low=0.0, high=0.5, low_open=True)

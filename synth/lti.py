@@ -151,7 +151,7 @@ def format_mode(s: complex) -> str:
 
 # --- a generalised plant from a spec ----------------------------------------------------------------
 
-def parse_plant(raw: dict, *, measured: bool, max_states: int, knobs: set[str]) -> dict:
+def parse_plant(raw: dict, *, measured: bool, max_states: int, max_channels: int, knobs: set[str]) -> dict:
     """The matrices of a generalised plant from a spec, shapes checked, SpecError naming the field.
 
     Either the blocks themselves -- A, B1, B2, C1, D12 (and C2, D21 when `measured`), with D11 (and
@@ -159,6 +159,8 @@ def parse_plant(raw: dict, *, measured: bool, max_states: int, knobs: set[str]) 
     (the last inputs are the controls) and, when `measured`, `nmeas` (the last outputs are the
     measurements), so a `control.StateSpace` can stand for the plant. `knobs` are the kind's other
     (optional) fields. Returns the blocks as arrays: A, B1, B2, C1, D11, D12 (+ C2, D21, D22).
+    More than `max_states` states or `max_channels` inputs or outputs (each of w, u, z, y) is
+    refused here, before any solver sees the plant: the SDPs grow as the square of these sizes.
     """
     from synth import spec as S
     from synth.errors import SpecError
@@ -180,6 +182,7 @@ def parse_plant(raw: dict, *, measured: bool, max_states: int, knobs: set[str]) 
         out = {"A": a, "B1": b[:, :nw], "B2": b[:, nw:], "C1": c[:nz], "D11": d[:nz, :nw], "D12": d[:nz, nw:]}
         if measured:
             out.update(C2=c[nz:], D21=d[nz:, :nw], D22=d[nz:, nw:])
+        _check_channels(out, max_channels, SpecError, in_plant=True)
         return out
     required = {"kind", "A", "B1", "B2", "C1", "D12"} | ({"C2", "D21"} if measured else set())
     S.check_fields(raw, "", required, knobs | {"D11"} | ({"D22"} if measured else set()))
@@ -198,4 +201,16 @@ def parse_plant(raw: dict, *, measured: bool, max_states: int, knobs: set[str]) 
         ny = c2.shape[0]
         out.update(C2=c2, D21=S.matrix(raw["D21"], "D21", rows=ny, cols=nw),
                    D22=S.matrix(raw["D22"], "D22", rows=ny, cols=nu) if "D22" in raw else np.zeros((ny, nu)))
+    _check_channels(out, max_channels, SpecError)
     return out
+
+
+def _check_channels(blocks: dict, max_channels: int, error: type, in_plant: bool = False) -> None:
+    """Refuse more than `max_channels` columns of B1, B2 or rows of C1 (and C2), naming the field
+    the user wrote (`plant.B`, `plant.C` for python-control's partition)."""
+    sizes = [("B1", "columns"), ("B2", "columns"), ("C1", "rows")] + ([("C2", "rows")] if "C2" in blocks else [])
+    for block, what in sizes:
+        count = blocks[block].shape[1 if what == "columns" else 0]
+        if count > max_channels:
+            field = ("plant.B" if block[0] == "B" else "plant.C") if in_plant else block
+            raise error(field, f"{count} {what} of {block} exceed the limit of {max_channels} for this kind")

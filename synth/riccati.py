@@ -56,7 +56,12 @@ from synth.proof import Proof, at_most, negative_definite, positive_definite
 from synth.status import Status
 
 STRICT = 1e-7           # strict LMIs are posed as <= -STRICT I (scaled by the data)
-MAX_STATES = 200        # an SDP in n(n+1)/2 + n m unknowns: refuse larger plants at parse time
+# Size limits, checked at parse time: the SDP has n(n+1)/2 + n m unknowns and an LMI of size
+# n + w + z, and Clarabel's memory grows about as n^4 (measured: 60 states 1.1 GB resident; 100 and
+# 150 states over 4 GiB, an allocation failing there). The service also bounds each solver
+# process's memory; these limits refuse the spec before anything is solved.
+MAX_STATES = 80
+MAX_CHANNELS = 80       # columns of B1 and B2, rows of C1, each
 GAIN_WARNING = 1e3      # ||K||_2 above this is reported as impractical (docs/riccati.md)
 SCALE_SEARCH_LOG10 = 6.0    # the gain bound's scale s is searched on [1e-6, 1e6] x ||X_opt||
 
@@ -81,7 +86,8 @@ class HinfStateFeedbackSpec:
 def parse_spec(raw: dict) -> HinfStateFeedbackSpec:
     """The blocks A, B1, B2, C1, D12 (D11 zero when omitted) or python-control's `plant` with
     `ncon` (synth.lti.parse_plant), and the design knobs."""
-    m = parse_plant(raw, measured=False, max_states=MAX_STATES, knobs={"gamma", "gamma_margin_rel", "gain_bound"})
+    m = parse_plant(raw, measured=False, max_states=MAX_STATES, max_channels=MAX_CHANNELS,
+                    knobs={"gamma", "gamma_margin_rel", "gain_bound"})
     gamma = S.number(raw["gamma"], "gamma", low=0.0, low_open=True) if raw.get("gamma") is not None else None
     margin = S.number(raw.get("gamma_margin_rel", 5e-4), "gamma_margin_rel", low=0.0, high=0.1)
     if gamma is not None and gamma <= np.linalg.norm(m["D11"], 2):

@@ -50,6 +50,8 @@ memberships stay in the simplex, but the model is then no longer exact.
 from __future__ import annotations
 
 import dataclasses
+import itertools
+import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -64,10 +66,17 @@ from synth.spec import check_fields, choice, matrix, number
 @dataclasses.dataclass(frozen=True)
 class PremiseFunction:
     """A scalar function of one state; `global_range` is its range over the whole real line
-    (None when unbounded: such a premise needs `state_bounds` on its state)."""
+    (None when unbounded: such a premise needs `state_bounds` on its state). `derivative` is
+    f'(x), `slope_bound` sup |f'| over the real line (None when unbounded) and
+    `curvature_bound` sup |f''| (None when unbounded or not given): they bound how fast a
+    membership can change, |f'(x)| <= min(slope_bound, |f'(0)| + curvature_bound |x|)
+    (`premise_slope`, used by fuzzy Lyapunov functions)."""
     name: str
     evaluate: Callable[[np.ndarray], np.ndarray]
     global_range: tuple[float, float] | None
+    derivative: Callable[[np.ndarray], np.ndarray] | None = None
+    slope_bound: float | None = None
+    curvature_bound: float | None = None
 
 
 def _sinc(x: np.ndarray) -> np.ndarray:
@@ -75,25 +84,59 @@ def _sinc(x: np.ndarray) -> np.ndarray:
     return np.sinc(np.asarray(x, dtype=float) / np.pi)
 
 
+def _sinc_derivative(x: np.ndarray) -> np.ndarray:
+    # (x cos x - sin x)/x^2, with its series -x/3 near 0
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-4
+    safe = np.where(small, 1.0, x)
+    return np.where(small, -x / 3.0, (safe * np.cos(safe) - np.sin(safe)) / safe ** 2)
+
+
+def _tanh_over_x(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-8
+    return np.where(small, 1.0 - x ** 2 / 3.0, np.tanh(x) / np.where(small, 1.0, x))
+
+
+def _tanh_over_x_derivative(x: np.ndarray) -> np.ndarray:
+    # (x / cosh^2 x - tanh x)/x^2, with its series -2x/3 near 0
+    x = np.asarray(x, dtype=float)
+    small = np.abs(x) < 1e-4
+    safe = np.where(small, 1.0, x)
+    return np.where(small, -2.0 * x / 3.0, (safe / np.cosh(safe) ** 2 - np.tanh(safe)) / safe ** 2)
+
+
 # Global minimum of sin(x)/x: at the first positive root of tan x = x, x = 4.493409457909064.
 _SINC_MIN = float(np.sin(4.493409457909064) / 4.493409457909064)
 
+
+def _sigmoid(x: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=float)))
+
+
+# sup |f'| over the real line: exact for the trigonometric functions, tanh (1 at 0) and the
+# sigmoid (1/4 at 0); for sinc and tanh(x)/x the sampled maxima 0.43618 and 0.34342 (step 6e-5 on
+# [-60, 60], where both derivatives have decayed below 1/60) rounded up. sup |f''|: exact for
+# sin, cos (1), sin^2, cos^2 (2 |cos 2x|), square (2), tanh (4 / 3^(3/2) = 0.7698 at
+# x = asinh(1/sqrt 2)), the sigmoid (1/(6 sqrt 3) = 0.0962) and sinc (1/3 at 0).
 PREMISE_FUNCTIONS: dict[str, PremiseFunction] = {f.name: f for f in (
-    PremiseFunction("identity", lambda x: np.asarray(x, dtype=float), None),
-    PremiseFunction("sin", np.sin, (-1.0, 1.0)),
-    PremiseFunction("cos", np.cos, (-1.0, 1.0)),
-    PremiseFunction("sin2", lambda x: np.sin(x) ** 2, (0.0, 1.0)),
-    PremiseFunction("cos2", lambda x: np.cos(x) ** 2, (0.0, 1.0)),
-    PremiseFunction("square", lambda x: np.asarray(x, dtype=float) ** 2, None),
-    PremiseFunction("cube", lambda x: np.asarray(x, dtype=float) ** 3, None),
-    PremiseFunction("abs", np.abs, None),
-    PremiseFunction("sinc", _sinc, (_SINC_MIN, 1.0)),
-    PremiseFunction("tanh", np.tanh, (-1.0, 1.0)),
-    PremiseFunction("exp", np.exp, None),
-    PremiseFunction("sigmoid", lambda x: 1.0 / (1.0 + np.exp(-np.asarray(x, dtype=float))), (0.0, 1.0)),
-    PremiseFunction("tanh_over_x",  # tanh(x)/x, limit 1 at 0: the sector of a saturating term
-                    lambda x: np.where(np.abs(x) < 1e-8, 1.0 - np.asarray(x, float) ** 2 / 3.0,
-                                       np.tanh(x) / np.where(np.abs(x) < 1e-8, 1.0, x)), (0.0, 1.0)),
+    PremiseFunction("identity", lambda x: np.asarray(x, dtype=float), None, np.ones_like, 1.0, 0.0),
+    PremiseFunction("sin", np.sin, (-1.0, 1.0), np.cos, 1.0, 1.0),
+    PremiseFunction("cos", np.cos, (-1.0, 1.0), lambda x: -np.sin(x), 1.0, 1.0),
+    PremiseFunction("sin2", lambda x: np.sin(x) ** 2, (0.0, 1.0), lambda x: np.sin(2.0 * np.asarray(x, float)),
+                    1.0, 2.0),
+    PremiseFunction("cos2", lambda x: np.cos(x) ** 2, (0.0, 1.0), lambda x: -np.sin(2.0 * np.asarray(x, float)),
+                    1.0, 2.0),
+    PremiseFunction("square", lambda x: np.asarray(x, dtype=float) ** 2, None, lambda x: 2.0 * np.asarray(x, float),
+                    None, 2.0),
+    PremiseFunction("cube", lambda x: np.asarray(x, dtype=float) ** 3, None, lambda x: 3.0 * np.asarray(x, float) ** 2),
+    PremiseFunction("abs", np.abs, None, np.sign, 1.0),
+    PremiseFunction("sinc", _sinc, (_SINC_MIN, 1.0), _sinc_derivative, 0.4362, 1.0 / 3.0),
+    PremiseFunction("tanh", np.tanh, (-1.0, 1.0), lambda x: 1.0 / np.cosh(x) ** 2, 1.0, 0.7699),
+    PremiseFunction("exp", np.exp, None, np.exp),
+    PremiseFunction("sigmoid", _sigmoid, (0.0, 1.0), lambda x: _sigmoid(x) * (1.0 - _sigmoid(x)), 0.25, 0.0963),
+    # tanh(x)/x, limit 1 at 0: the sector of a saturating term
+    PremiseFunction("tanh_over_x", _tanh_over_x, (0.0, 1.0), _tanh_over_x_derivative, 0.3435),
 )}
 
 RULE_MATRICES = ("A", "B", "C", "B1", "C1", "D11", "D12")
@@ -467,3 +510,127 @@ def model_to_dict(model: TSModel) -> dict:
     if model.state_bounds is not None:
         out["state_bounds"] = model.state_bounds.tolist()
     return out
+
+
+# --- Membership rates and Polya relaxations, shared by the T-S kinds ----------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class PremiseSlope:
+    """|dw/dx| <= min(cap, (at_zero + curvature |x - 0|)) / width for the weight w = (z - min)/width
+    of one premise z = f(x[state]) (cap, at_zero, curvature: sup |f'| on the region, |f'(0)|,
+    sup |f''|; curvature None when unknown). Then every membership h_i = prod_k w_k changes at
+    most at sum_k |w_k dot| (each partial derivative of h_i is a product of the other weights,
+    all in [0, 1]): `membership_rate_bound` of a trajectory."""
+    state: int
+    width: float
+    cap: float
+    at_zero: float
+    curvature: float | None
+
+    def bound(self, x_abs: float) -> float:
+        """sup |dw/dx| over |x[state]| <= x_abs."""
+        slope = self.cap
+        if self.curvature is not None:
+            slope = min(slope, self.at_zero + self.curvature * x_abs)
+        return slope / self.width
+
+
+def premise_slope(prem: Premise, interval: tuple[float, float] | None = None) -> PremiseSlope:
+    """The slope bound of a premise's weight (`PremiseSlope`) on the real line (interval None:
+    the function's known `slope_bound`) or on an interval (the maximum of |f'| on a grid of
+    RANGE_GRID_POINTS points and the end points); cap = inf when it is unbounded."""
+    spec = PREMISE_FUNCTIONS[prem.function]
+    if interval is None:
+        cap = math.inf if spec.slope_bound is None else spec.slope_bound
+    else:
+        grid = np.concatenate([np.linspace(interval[0], interval[1], RANGE_GRID_POINTS), np.array(interval)])
+        cap = float(np.max(np.abs(spec.derivative(grid))))
+    at_zero = abs(float(spec.derivative(np.zeros(1))[0]))
+    return PremiseSlope(prem.state, prem.max - prem.min, cap, at_zero, spec.curvature_bound)
+
+
+def premise_slopes(model: TSModel) -> tuple[PremiseSlope, ...]:
+    """`premise_slope` of every premise on the model's region."""
+    return tuple(premise_slope(prem, None if model.state_bounds is None else tuple(model.state_bounds[prem.state]))
+                 for prem in model.premises)
+
+
+def membership_rates(model: TSModel, x: np.ndarray, xdot: np.ndarray) -> np.ndarray:
+    """h dot at the state x moving at xdot (chain rule on the weights; a weight clipped at 0 or 1
+    outside the region does not move): what a simulation compares with the bound phi."""
+    h, hdot = np.ones(1), np.zeros(1)
+    for prem in model.premises:
+        w = (prem.value(x) - prem.min) / (prem.max - prem.min)
+        inside = 0.0 <= w <= 1.0
+        w = float(np.clip(w, 0.0, 1.0))
+        slope = float(PREMISE_FUNCTIONS[prem.function].derivative(np.array([x[prem.state]]))[0])
+        wdot = slope * float(xdot[prem.state]) / (prem.max - prem.min) if inside else 0.0
+        pair, pair_dot = np.array([w, 1.0 - w]), np.array([wdot, -wdot])
+        h, hdot = np.multiply.outer(h, pair).ravel(), (np.multiply.outer(hdot, pair) + np.multiply.outer(h, pair_dot)).ravel()
+    return hdot
+
+
+def membership_rate_vertices(r: int, bound: float) -> tuple[tuple[float, ...], ...]:
+    """The vertices of {d in R^r : |d_i| <= bound, sum_i d_i = 0}, the rates hdot of memberships
+    that sum to one and change at most at `bound`. A vertex has every coordinate but at most
+    one at +-bound (a linear program's basic solution: r - 1 active bounds and the equality); for
+    r = 2 they are (bound, -bound) and (-bound, bound)."""
+    vertices = set()
+    for free in range(r):
+        others = [i for i in range(r) if i != free]
+        for signs in itertools.product((-1.0, 1.0), repeat=r - 1):
+            d = [0.0] * r
+            for sign, i in zip(signs, others):
+                d[i] = sign * bound
+            d[free] = -sum(d)
+            if abs(d[free]) <= bound * (1.0 + 1e-12):
+                vertices.add(tuple(d))
+    return tuple(sorted(vertices))
+
+
+def polya_terms(r: int, order: int, degree: int
+                ) -> list[tuple[tuple[int, ...], float, list[tuple[float, tuple[int, ...]]]]]:
+    """Polya's relaxation of a homogeneous sum of order `order` over r memberships:
+
+        sum_{i_1..i_order} h_i1 ... h_i_order U_{i_1..i_order}  (h on the simplex)
+
+    is multiplied by (h_1 + ... + h_r)^degree (= 1) and written as sum_alpha h^alpha C_alpha over
+    the multi-indices |alpha| = order + degree, with
+
+        C_alpha = sum over index tuples I with beta = alpha - e_I >= 0 of  multinomial(degree; beta) U_I.
+
+    Every C_alpha < 0 implies the sum < 0 (h^alpha >= 0, not all zero); as the degree grows the
+    conditions become necessary too (Sala and Arino, "Asymptotically necessary and sufficient
+    conditions for stability and performance in fuzzy control: Applications of Polya's theorem",
+    Fuzzy Sets and Systems 158(24), 2007). Returns (alpha, total, [(weight, I), ...]) with the
+    weights normalised to sum to one, total their sum before (a positive scaling of each
+    condition, so the LMIs are equally scaled however large the multinomials grow).
+    """
+    out = []
+    for alpha in _compositions(order + degree, r):
+        terms = []
+        for index in itertools.product(range(r), repeat=order):
+            beta = list(alpha)
+            for i in index:
+                beta[i] -= 1
+            if min(beta) < 0:
+                continue
+            terms.append((_multinomial(degree, beta), index))
+        total = sum(w for w, _ in terms)
+        out.append((alpha, total, [(w / total, index) for w, index in terms]))
+    return out
+
+
+def _compositions(total: int, parts: int) -> list[tuple[int, ...]]:
+    """All tuples of `parts` nonnegative integers summing to `total`, in lexicographic order."""
+    if parts == 1:
+        return [(total,)]
+    return [(first,) + rest for first in range(total, -1, -1) for rest in _compositions(total - first, parts - 1)]
+
+
+def _multinomial(n: int, parts: Sequence[int]) -> float:
+    value = math.factorial(n)
+    for k in parts:
+        value //= math.factorial(k)
+    return float(value)

@@ -30,8 +30,12 @@ Each relaxation replaces the double sum by finitely many LMIs (`relaxed_conditio
     tanaka-wang  Upsilon_ii < 0, Upsilon_ij + Upsilon_ji < 0 for i < j     (Tanaka, Ikeda & Wang 1998)
     tuan         Upsilon_ii < 0, 2/(r-1) Upsilon_ii + Upsilon_ij + Upsilon_ji < 0 for i != j
                                                                            (Tuan et al. 2001, Thm 2.2)
+    polya        the coefficients of (sum_k h_k)^d sum_ij h_i h_j Upsilon_ij < 0, d = polya_degree
+                                                                           (Sala & Arino 2007)
 
-each implying the next, so the certified gammas are ordered gamma_none >= gamma_tw >= gamma_tuan.
+the first three each implying the next, so the certified gammas are ordered
+gamma_none >= gamma_tw >= gamma_tuan; Polya's conditions become necessary as d grows (on eq. 31
+they certify down to the vertex bound, docs/fuzzy-pdc.md table 3). "all" solves the first three.
 
 Programs (written once over a route of synth.lmi; cvxpy compiles each once and re-solves it with
 new alpha / gamma Parameters, PICOS rebuilds it per solve):
@@ -62,10 +66,13 @@ from synth.lmi import NUMPY, Route, Statement, bounded_real, min_eig, sym
 from synth.proof import Margin, Proof, negative_definite, positive_definite
 from synth.spec import check_fields, choice, number
 from synth.status import Status, certified_status
-from synth.ts_model import PERFORMANCE_MATRICES, TSModel, TSRule, parse_model
+from synth.ts_model import PERFORMANCE_MATRICES, TSModel, TSRule, parse_model, polya_terms
 
 OBJECTIVES = ("hinf", "decay-rate", "max-decay-rate")
-RELAXATIONS = ("none", "tanaka-wang", "tuan")
+RELAXATIONS = ("none", "tanaka-wang", "tuan")       # the ones "all" solves
+POLYA = "polya"
+DEFAULT_POLYA_DEGREE = 4
+MAX_POLYA_DEGREE = 40           # r = 2: 3 + d LMIs; the normalised weights keep them well scaled
 
 DEFAULT_GAMMA_MARGIN = 1e-3     # design this far above the solver's optimum (docs/fuzzy-pdc.md, table 2)
 # alpha is feasible when the centred re-solve keeps a slack t above this (the decay program is
@@ -94,7 +101,10 @@ class PdcSpec:
         "hinf" (minimise gamma at the decay rate `decay_rate`), "decay-rate" (certify
         `decay_rate`) or "max-decay-rate" (bisect the largest certifiable decay rate).
     relaxation : str
-        One of RELAXATIONS, or "all" (each is solved, the best certified design is published).
+        One of RELAXATIONS, "polya", or "all" (each of RELAXATIONS is solved, the best certified
+        design is published).
+    polya_degree : int
+        d of the Polya relaxation.
     decay_rate : float
         alpha >= 0 imposed by "hinf" and "decay-rate"; the lower end of "max-decay-rate".
     decay_rate_cap, decay_rate_tol : float
@@ -113,6 +123,7 @@ class PdcSpec:
     gamma_margin_rel: float
     simplex_samples: int
     seed: int
+    polya_degree: int = DEFAULT_POLYA_DEGREE
 
 
 def _with_performance(raw_model: Any, raw_performance: Any, field: str) -> Any:
@@ -140,7 +151,7 @@ def parse_spec(raw: Any) -> PdcSpec:
     raw : dict
         `kind`, `model` (synth.ts_model JSON form) and optionally `objective`, `relaxation`,
         `decay_rate`, `decay_rate_cap`, `decay_rate_tol`, `gamma_margin_rel`, `simplex_samples`,
-        `seed` and `performance` (B1, C1, D12[, D11] common to every rule).
+        `seed`, `polya_degree` and `performance` (B1, C1, D12[, D11] common to every rule).
 
     Returns
     -------
@@ -154,7 +165,7 @@ def parse_spec(raw: Any) -> PdcSpec:
     """
     check_fields(raw, "", {"kind", "model"},
                  {"objective", "relaxation", "decay_rate", "decay_rate_cap", "decay_rate_tol",
-                  "gamma_margin_rel", "simplex_samples", "seed", "performance"})
+                  "gamma_margin_rel", "simplex_samples", "seed", "performance", "polya_degree"})
     if raw["kind"] != KIND.name:
         raise SpecError("kind", f"expected {KIND.name!r}, got {raw['kind']!r}")
     raw_model = raw["model"]
@@ -175,7 +186,9 @@ def parse_spec(raw: Any) -> PdcSpec:
             nz, nw = model.rules[0].C1.shape[0], model.rules[0].B1.shape[1]
             model = dataclasses.replace(model, rules=tuple(
                 dataclasses.replace(rule, D11=np.zeros((nz, nw))) for rule in model.rules))
-    relaxation = choice(raw.get("relaxation", "tuan"), "relaxation", RELAXATIONS + ("all",))
+    relaxation = choice(raw.get("relaxation", "tuan"), "relaxation", RELAXATIONS + (POLYA, "all"))
+    degree = int(number(raw.get("polya_degree", DEFAULT_POLYA_DEGREE), "polya_degree", low=0,
+                        high=MAX_POLYA_DEGREE, integer=True))
     decay_rate = number(raw.get("decay_rate", 0.0), "decay_rate", low=0.0)
     cap = number(raw.get("decay_rate_cap", 20.0), "decay_rate_cap", low=0.0, low_open=True)
     tol = number(raw.get("decay_rate_tol", 1e-3), "decay_rate_tol", low=0.0, low_open=True)
@@ -185,7 +198,7 @@ def parse_spec(raw: Any) -> PdcSpec:
                     low_open=True)
     samples = number(raw.get("simplex_samples", 1000), "simplex_samples", low=0, high=1e6, integer=True)
     seed = number(raw.get("seed", 0), "seed", low=0, integer=True)
-    return PdcSpec(model, objective, relaxation, decay_rate, cap, tol, margin, int(samples), int(seed))
+    return PdcSpec(model, objective, relaxation, decay_rate, cap, tol, margin, int(samples), int(seed), degree)
 
 
 # --- The relaxations, as combinations of Upsilon_ij ----------------------------------------------
@@ -198,7 +211,7 @@ class Condition:
     terms: tuple[tuple[float, int, int], ...]
 
 
-def relaxed_conditions(r: int, relaxation: str) -> tuple[Condition, ...]:
+def relaxed_conditions(r: int, relaxation: str, polya_degree: int = DEFAULT_POLYA_DEGREE) -> tuple[Condition, ...]:
     """The finite LMI set that implies sum_ij h_i h_j Upsilon_ij < 0 (docs/fuzzy-pdc.md sec. 3).
 
     Parameters
@@ -206,7 +219,9 @@ def relaxed_conditions(r: int, relaxation: str) -> tuple[Condition, ...]:
     r : int
         Number of rules.
     relaxation : str
-        "none", "tanaka-wang" or "tuan".
+        "none", "tanaka-wang", "tuan" or "polya".
+    polya_degree : int
+        d of "polya" (synth.ts_model.polya_terms: weights normalised to sum to one).
 
     Returns
     -------
@@ -215,6 +230,10 @@ def relaxed_conditions(r: int, relaxation: str) -> tuple[Condition, ...]:
     """
     if relaxation == "none":
         return tuple(Condition(f"U{i}{j}", ((1.0, i, j),)) for i in range(r) for j in range(r))
+    if relaxation == POLYA:
+        return tuple(Condition(f"Polya{polya_degree}[{','.join(map(str, alpha))}]",
+                               tuple((w, i, j) for w, (i, j) in terms))
+                     for alpha, _, terms in polya_terms(r, 2, polya_degree))
     diagonal = tuple(Condition(f"U{i}{i}", ((1.0, i, i),)) for i in range(r))
     if relaxation == "tanaka-wang":
         return diagonal + tuple(Condition(f"U{i}{j}+U{j}{i}", ((1.0, i, j), (1.0, j, i)))
@@ -263,12 +282,13 @@ def upsilon(r: Route, rule: TSRule, s, g, alpha, gamma, q=None):
     return bounded_real(r, lyapunov_term, pb, r.mm(rule.C1, s) + r.mm(rule.D12, g), rule.D11, gamma, gamma)
 
 
-def relaxed_lmis(relaxation: str, r_rules: int, upsilon_ij: Callable[[int, int], Any]) -> list[tuple[str, Any]]:
+def relaxed_lmis(relaxation: str, r_rules: int, upsilon_ij: Callable[[int, int], Any],
+                 polya_degree: int = DEFAULT_POLYA_DEGREE) -> list[tuple[str, Any]]:
     """(name, sum coef * Upsilon_ij) for every condition of the relaxation; each Upsilon_ij is
     formed once however many conditions use it."""
     cache: dict[tuple[int, int], Any] = {}
     out = []
-    for cond in relaxed_conditions(r_rules, relaxation):
+    for cond in relaxed_conditions(r_rules, relaxation, polya_degree):
         total = None
         for coef, i, j in cond.terms:
             if (i, j) not in cache:
@@ -285,7 +305,8 @@ def _decision_variables(r: Route, model: TSModel):
     return r.symmetric("X", n), [r.matrix(f"M{j}", (m, n)) for j in range(model.n_rules)]
 
 
-def min_gamma_statement(model: TSModel, relaxation: str) -> Callable[[Route], Statement]:
+def min_gamma_statement(model: TSModel, relaxation: str,
+                        polya_degree: int = DEFAULT_POLYA_DEGREE) -> Callable[[Route], Statement]:
     """min gamma s.t. X >= 0 and the relaxed LMIs (P6) <= 0, alpha a parameter: the solver's
     optimum gamma_opt, which the design backs off from (an infimum: X may be singular there)."""
     def build(r: Route) -> Statement:
@@ -293,14 +314,15 @@ def min_gamma_statement(model: TSModel, relaxation: str) -> Callable[[Route], St
         gamma = r.scalar("gamma")
         alpha = r.parameter("alpha", nonneg=True)
         lmis = relaxed_lmis(relaxation, model.n_rules,
-                            lambda i, j: upsilon(r, model.rules[i], x, ms[j], alpha, gamma))
+                            lambda i, j: upsilon(r, model.rules[i], x, ms[j], alpha, gamma), polya_degree)
         n = model.n_states
         return Statement("min", gamma, [r.ge("X >= 0", x, r.zeros(n, n))]
                          + [r.le(name, u, r.zeros(*u.shape)) for name, u in lmis])
     return build
 
 
-def centred_statement(model: TSModel, relaxation: str, hinf: bool) -> Callable[[Route], Statement]:
+def centred_statement(model: TSModel, relaxation: str, hinf: bool,
+                      polya_degree: int = DEFAULT_POLYA_DEGREE) -> Callable[[Route], Statement]:
     """max t s.t. X >= t I and the relaxed LMIs <= -t I, with alpha (and for H-infinity the design
     gamma) as parameters; t <= 1 bounds the H-infinity program, X <= I normalises the
     homogeneous decay-rate program (P3). The best-conditioned strictly feasible point: the
@@ -311,7 +333,7 @@ def centred_statement(model: TSModel, relaxation: str, hinf: bool) -> Callable[[
         alpha = r.parameter("alpha", nonneg=True)
         gamma = r.parameter("gamma", pos=True) if hinf else None
         lmis = relaxed_lmis(relaxation, model.n_rules,
-                            lambda i, j: upsilon(r, model.rules[i], x, ms[j], alpha, gamma))
+                            lambda i, j: upsilon(r, model.rules[i], x, ms[j], alpha, gamma), polya_degree)
         n = model.n_states
         constraints = [r.ge("X >= t I", x, t * r.eye(n))]
         constraints += [r.le(name, u, -t * r.eye(u.shape[0])) for name, u in lmis]
@@ -342,7 +364,8 @@ SIMPLEX_MARGIN = "blended LMI on the simplex (sampled)"
 
 
 def lmi_proof(model: TSModel, gains: list[np.ndarray], lyapunov_p: np.ndarray, gamma: float | None,
-              alpha: float, relaxation: str, samples: int, seed: int) -> Proof:
+              alpha: float, relaxation: str, samples: int, seed: int,
+              polya_degree: int = DEFAULT_POLYA_DEGREE) -> Proof:
     """The margins of a PDC certificate, in numpy on published numbers.
 
     Every LMI of the relaxation with Upsilon_ij in the form (P8) (`upsilon` with S = I, G_j = F_j,
@@ -362,6 +385,8 @@ def lmi_proof(model: TSModel, gains: list[np.ndarray], lyapunov_p: np.ndarray, g
     relaxation : str
     samples, seed : int
         Random simplex points of the blended check.
+    polya_degree : int
+        d of the Polya relaxation.
 
     Returns
     -------
@@ -373,7 +398,8 @@ def lmi_proof(model: TSModel, gains: list[np.ndarray], lyapunov_p: np.ndarray, g
     ups = [[sym(upsilon(NUMPY, model.rules[i], identity, gains[j], alpha, gamma, q=lyapunov_p))
             for j in range(r)] for i in range(r)]
     margins = [positive_definite("P > 0", lyapunov_p)]
-    margins += [negative_definite(name, m) for name, m in relaxed_lmis(relaxation, r, lambda i, j: ups[i][j])]
+    margins += [negative_definite(name, m)
+                for name, m in relaxed_lmis(relaxation, r, lambda i, j: ups[i][j], polya_degree)]
     stack = np.array(ups)                                  # (r, r, N, N)
     blended = [negative_definite("", np.einsum("i,j,ijkl->kl", h, h, stack)).value
                for h in simplex_points(r, samples, seed)]
@@ -408,9 +434,10 @@ class _Programs:
     """The min-gamma and centred programs of one relaxation on one route, each built on first use
     (cvxpy compiles it once and re-solves it with new parameters)."""
 
-    def __init__(self, backend: str, solver: str, model: TSModel, relaxation: str, hinf: bool):
+    def __init__(self, backend: str, solver: str, model: TSModel, relaxation: str, hinf: bool,
+                 polya_degree: int = DEFAULT_POLYA_DEGREE):
         self.backend, self.solver = backend, solver
-        self.model, self.relaxation, self.hinf = model, relaxation, hinf
+        self.model, self.relaxation, self.hinf, self.polya_degree = model, relaxation, hinf, polya_degree
         self.options = SCS_OPTIONS if (backend, solver) == ("cvxpy", "SCS") else {}
         self._built: dict[str, Any] = {}
 
@@ -420,11 +447,12 @@ class _Programs:
         return self._built[name]
 
     def min_gamma(self, alpha: float) -> lmi.Solution:
-        program = self._program("min_gamma", min_gamma_statement(self.model, self.relaxation))
+        program = self._program("min_gamma", min_gamma_statement(self.model, self.relaxation, self.polya_degree))
         return program.solve({"alpha": alpha}, **self.options)
 
     def centred(self, alpha: float, gamma: float | None) -> lmi.Solution:
-        program = self._program("centred", centred_statement(self.model, self.relaxation, self.hinf))
+        program = self._program("centred", centred_statement(self.model, self.relaxation, self.hinf,
+                                                             self.polya_degree))
         params = {"alpha": alpha} if gamma is None else {"alpha": alpha, "gamma": gamma}
         return program.solve(params, **self.options)
 
@@ -445,12 +473,12 @@ def _finish(design: _Design, values: dict, spec: PdcSpec, alpha: float, gamma: f
     gains = [np.atleast_2d(values[f"M{j}"]) @ lyapunov_p for j in range(spec.model.n_rules)]
     design.lyapunov_x, design.gains = x, gains
     design.proof = lmi_proof(spec.model, gains, lyapunov_p, gamma, alpha, design.relaxation,
-                             spec.simplex_samples, spec.seed)
+                             spec.simplex_samples, spec.seed, spec.polya_degree)
     return design
 
 
 def _design_hinf(spec: PdcSpec, relaxation: str, backend: str, solver: str) -> _Design:
-    programs = _Programs(backend, solver, spec.model, relaxation, hinf=True)
+    programs = _Programs(backend, solver, spec.model, relaxation, True, spec.polya_degree)
     solution = programs.min_gamma(spec.decay_rate)
     design = _Design(relaxation, solution.report.status, [solution.report])
     if not _solved(solution):
@@ -472,7 +500,7 @@ def _design_hinf(spec: PdcSpec, relaxation: str, backend: str, solver: str) -> _
 
 def _design_decay(spec: PdcSpec, relaxation: str, backend: str, solver: str,
                   options: SolveOptions) -> _Design:
-    programs = _Programs(backend, solver, spec.model, relaxation, hinf=False)
+    programs = _Programs(backend, solver, spec.model, relaxation, False, spec.polya_degree)
 
     def feasible(alpha: float) -> tuple[lmi.Solution, bool]:
         solution = programs.centred(alpha, None)
@@ -613,12 +641,13 @@ def check(spec: PdcSpec, controller: dict, certificate: dict) -> Proof:
     lyapunov_p = np.array(certificate["P"], dtype=float)
     gamma = float(certificate["gamma"]) if spec.objective == "hinf" else None
     alpha = float(certificate["decay_rate"])
-    return lmi_proof(spec.model, gains, lyapunov_p, gamma, alpha, relaxation, spec.simplex_samples, spec.seed)
+    return lmi_proof(spec.model, gains, lyapunov_p, gamma, alpha, relaxation, spec.simplex_samples, spec.seed,
+                     spec.polya_degree)
 
 
 KIND = Kind(
     name="ts-pdc-state-feedback",
-    summary="T-S fuzzy PDC state feedback (decay rate or H-infinity; three relaxations)",
+    summary="T-S fuzzy PDC state feedback (decay rate or H-infinity; four relaxations)",
     backends=("cvxpy", "picos"),
     parse_spec=parse_spec, synthesize=synthesize, check=check,
     key_figures=("certificate.gamma", "certificate.decay_rate"),

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
+import math
 
 import numpy as np
 import pytest
@@ -101,23 +103,43 @@ def test_normalised_spec_reparses_to_the_same_spec(artifacts):
 
 # --- relaxations --------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("relaxation", ts_dofc.RELAXATIONS)
+@pytest.mark.parametrize("relaxation", ["none", "zerar", "permutation"])
 def test_each_relaxation_covers_the_triple_sum_with_equal_weights(relaxation):
-    """Every (i, j, k) appears exactly once, and within a group all terms share h_i h_j h_k."""
+    """Every (i, j, k) appears exactly once, and within a condition all terms share h_i h_j h_k."""
     for r in (1, 2, 4):
-        groups = ts_dofc.relaxation_groups(r, relaxation)
-        seen = [t for g in groups for t in g]
+        conditions = ts_dofc.relaxation_conditions(r, relaxation)
+        seen = [t for c in conditions for _, t in c.terms]
         assert sorted(seen) == sorted(set(seen)) and len(seen) == r ** 3
-        for g in groups:
-            assert len({tuple(sorted(t)) for t in g}) == 1
+        for c in conditions:
+            assert {w for w, _ in c.terms} == {1.0}
+            assert len({tuple(sorted(t)) for _, t in c.terms}) == 1
+
+
+@pytest.mark.parametrize("degree", [0, 1, 3])
+def test_polya_conditions_rebuild_the_triple_sum(degree):
+    """sum_alpha h^alpha total_alpha sum_terms w U_I = (sum h)^d sum_ijk h_i h_j h_k U_ijk on random
+    scalars U and memberships (not normalised to the simplex: the identity is homogeneous)."""
+    from synth.ts_model import polya_terms
+    rng = np.random.default_rng(degree)
+    for r in (2, 3):
+        u = {t: rng.normal() for t in itertools.product(range(r), repeat=3)}
+        h = rng.uniform(0.1, 1.0, r)
+        triple = sum(h[i] * h[j] * h[k] * u[i, j, k] for i, j, k in u)
+        rebuilt = sum(np.prod(h ** np.array(alpha)) * total * sum(w * u[index] for w, index in terms)
+                      for alpha, total, terms in polya_terms(r, 3, degree))
+        assert rebuilt == pytest.approx(h.sum() ** degree * triple, rel=1e-12)
+        conditions = ts_dofc.relaxation_conditions(r, "polya", degree)
+        assert all(c.weight == pytest.approx(1.0) for c in conditions)
+        assert len(conditions) == math.comb(r + 2 + degree, r - 1)
 
 
 def test_printed_theorem_1_pairs_terms_of_different_weights():
     # eq. 29 pairs U_ijj with U_jii, whose weights h_i h_j^2 and h_j h_i^2 differ: the printed
     # conditions do not bound the triple sum (docs/fuzzy.md section 4).
-    groups = ts_dofc.printed_groups(2)
-    assert ((1, 0, 0), (0, 1, 1)) in groups
-    assert any(len({tuple(sorted(t)) for t in g}) > 1 for g in groups)
+    conditions = ts_dofc.printed_conditions(2)
+    pairs = [tuple(t for _, t in c.terms) for c in conditions]
+    assert ((1, 0, 0), (0, 1, 1)) in pairs
+    assert any(len({tuple(sorted(t)) for t in g}) > 1 for g in pairs)
 
 
 # --- the reference values -------------------------------------------------------------------------
@@ -137,6 +159,10 @@ def test_r1_equals_hinfsyn_on_each_vertex(case):
         assert result.certificate["gamma_min"] >= reference * (1 - 1e-6)   # never below the optimum
         assert result.certificate["gamma_min"] == pytest.approx(reference, rel=1e-3)
         assert result.certificate["gamma_min_from"] in ("solver point", "convex combination of solver points")
+        # two programs, Clarabel's settings tried in turn; at R = 1e7 min gamma^2 can fail on all
+        # of them (measured on case 1's second vertex): the bisection then decides
+        assert (result.certificate["solves"] <= 6
+                or result.certificate["gamma_method"] == "bisection on gamma, then centre")
 
 
 def test_fed_y_the_controller_cannot_beat_the_error_weight():
@@ -156,7 +182,11 @@ def test_fuzzy_gamma_is_not_below_the_vertex_optima(artifacts, case):
     vertex = [_hinfsyn_gamma(_vertex_spec(raw, rule, 1e5)) for rule in spec.rules]
     cert = artifacts[case]["certificate"]
     assert cert["gamma_min"] >= max(vertex)
-    assert cert["gamma"] == pytest.approx((1 + spec.gamma_margin_rel) * cert["gamma_min"], rel=1e-12)
+    # designed at (1 + margin) x the solver's optimum of min gamma^2; the proven gamma_min lies
+    # on the segment from the design point down to that optimum
+    assert cert["gamma_method"] == "minimise gamma^2, then centre"
+    assert cert["gamma"] == pytest.approx((1 + spec.gamma_margin_rel) * cert["gamma_solver_optimum"], rel=1e-12)
+    assert cert["gamma_solver_optimum"] <= cert["gamma_min"] < cert["gamma"]
 
 
 # --- certificates -------------------------------------------------------------------------------
@@ -194,23 +224,53 @@ def test_check_fails_on_a_perturbed_published_controller(artifacts):
     assert not ts_dofc.check(spec, art["controller"], low).proven
 
 
-def _program(spec, relaxation, backend="cvxpy", solver="CLARABEL"):
-    rules = ts_dofc.extended_rules(spec)
-    groups = ts_dofc.relaxation_groups(len(rules), relaxation)
-    return rules, groups, ts_dofc.FixedGammaProgram(backend, solver, rules, groups, spec.lyapunov_bound)
+def _programs(spec, relaxation=None, backend="cvxpy", solver="CLARABEL", compile="affine"):
+    lmis = ts_dofc.lmis_of(spec, relaxation)
+    return lmis, ts_dofc.Programs(backend, solver, lmis, compile)
 
 
-def test_feasible_at_gamma_min_not_provable_just_below():
+@pytest.mark.parametrize("compile", ["affine", "atoms"])
+def test_feasible_at_gamma_min_not_provable_just_below(compile):
+    """The bisection (the fallback) on either cvxpy program: gamma_min is the level of a point
+    numpy passed (it may be a combination of solver points), and at 0.99 gamma_min the solver's
+    best point fails."""
     spec = ts_dofc.parse_spec(zerar.case1_spec())
-    rules, groups, program = _program(spec, spec.relaxation)
-    search = ts_dofc.search_gamma(program, rules, groups, 1e-3, SolveOptions())
-    # gamma_min is the level of a point numpy passed (it may be a combination of solver points)
+    lmis, programs = _programs(spec, compile=compile)
+    search = ts_dofc.search_gamma(programs, lmis, 1e-3, SolveOptions())
     at = search.point
-    assert ts_dofc.lmis_hold(rules, groups, at)
+    assert ts_dofc.lmis_hold(lmis, at)
     assert at.eta <= search.gamma_min ** 2 * (1 + 1e-12)
-    _, below = program.solve((0.99 * search.gamma_min) ** 2)
-    assert not ts_dofc.lmis_hold(rules, groups, below)
-    assert max(m.value for m in ts_dofc.lmi_margins(rules, groups, below)) > 0
+    _, below = programs.centre((0.99 * search.gamma_min) ** 2)
+    assert not ts_dofc.lmis_hold(lmis, below)
+    assert max(m.value for m in ts_dofc.lmi_margins(lmis, below)) > 0
+
+
+def test_minimising_gamma_matches_the_bisection_in_two_solves():
+    """min gamma^2 then the design point: the proven gamma_min agrees with the bisection's to its
+    tolerance (1e-4) and is not worse; the progress has a known total from the start."""
+    spec = ts_dofc.parse_spec(zerar.case1_spec())
+    heard = []
+    options = SolveOptions(progress=lambda stage, done, total: heard.append((stage, done, total)))
+    lmis, programs = _programs(spec)
+    outcome = ts_dofc.minimise_then_centre(programs, spec, options)
+    assert outcome is not None and programs.solves == 2
+    assert ts_dofc.lmis_hold(lmis, outcome.point)
+    assert {total for _, _, total in heard} == {2} and [done for _, done, _ in heard] == [0, 1, 2]
+    lmis, programs = _programs(spec)
+    search = ts_dofc.search_gamma(programs, lmis, spec.gamma_rel_tol, SolveOptions())
+    assert outcome.gamma_min <= search.gamma_min * (1 + spec.gamma_rel_tol)
+    assert outcome.gamma_min == pytest.approx(search.gamma_min, rel=2 * spec.gamma_rel_tol)
+
+
+def test_bisection_progress_never_raises_its_total():
+    spec = ts_dofc.parse_spec(zerar.case2_spec())
+    heard = []
+    lmis, programs = _programs(spec)
+    ts_dofc.search_gamma(programs, lmis, 1e-3, SolveOptions(progress=lambda *a: heard.append(a)))
+    bisection = [(done, total) for stage, done, total in heard if stage == "gamma bisection"]
+    assert bisection and all(done <= total for done, total in bisection)
+    totals = [total for _, total in bisection]
+    assert totals == sorted(totals, reverse=True) and bisection[-1][0] == bisection[-1][1]
 
 
 def test_a_convex_combination_is_proven_from_its_own_numbers():
@@ -218,40 +278,41 @@ def test_a_convex_combination_is_proven_from_its_own_numbers():
     one, lower_by_combination returns a point below the proven level that numpy proves itself,
     and nothing when the unproven point lies above."""
     spec = ts_dofc.parse_spec(zerar.case1_spec())
-    rules, groups, program = _program(spec, spec.relaxation)
-    _, good = program.solve(0.75 ** 2)
-    _, bad = program.solve(0.70 ** 2)          # below gamma_min: not provable
-    assert ts_dofc.lmis_hold(rules, groups, good) and not ts_dofc.lmis_hold(rules, groups, bad)
-    matrices = lambda p: list(ts_dofc.lmi_matrices(rules, groups, p).values())  # noqa: E731
+    lmis, programs = _programs(spec)
+    _, good = programs.centre(0.75 ** 2)
+    _, bad = programs.centre(0.70 ** 2)          # below gamma_min: not provable
+    assert ts_dofc.lmis_hold(lmis, good) and not ts_dofc.lmis_hold(lmis, bad)
+    matrices = lambda p: list(ts_dofc.lmi_matrices(lmis, p).values())  # noqa: E731
     proven_points = [(good, matrices(good))]
-    point = ts_dofc.lower_by_combination(rules, groups, proven_points, [bad], good.eta)
+    point = ts_dofc.lower_by_combination(lmis, proven_points, [bad], good.eta)
     assert point is not None and bad.eta < point.eta < good.eta
-    assert ts_dofc.lmis_hold(rules, groups, point)
+    assert ts_dofc.lmis_hold(lmis, point)
     mid = ts_dofc.combine_points(good, bad, 0.5)
     np.testing.assert_allclose(sum(matrices(p)[0] for p in (good, bad)) / 2,
                                matrices(mid)[0], rtol=1e-9, atol=1e-9)
-    assert ts_dofc.lower_by_combination(rules, groups, proven_points, [good], good.eta) is None
+    assert ts_dofc.lower_by_combination(lmis, proven_points, [good], good.eta) is None
 
 
 def test_numpy_recheck_catches_a_point_that_violates_the_lmis():
     """A solver that says 'optimal' on a point violating the LMIs must not be called proven."""
     spec = ts_dofc.parse_spec(zerar.case1_spec())
-    rules, groups, program = _program(spec, spec.relaxation)
-    report, point = program.solve(0.75 ** 2)
-    assert ts_dofc.lmis_hold(rules, groups, point)
+    lmis, programs = _programs(spec)
+    report, point = programs.centre(0.75 ** 2)
+    assert ts_dofc.lmis_hold(lmis, point)
     bad = dataclasses.replace(point, Dh=[d + 0.5 for d in point.Dh])   # a wrong controller feedthrough
-    worst = max(m.value for m in ts_dofc.lmi_margins(rules, groups, bad))
+    worst = max(m.value for m in ts_dofc.lmi_margins(lmis, bad))
     assert worst > 0
     assert certified_status(OPTIMAL, worst < 0) == INACCURATE
     bad_eta = dataclasses.replace(point, eta=0.5 ** 2)                  # a gamma below the optimum
-    assert not ts_dofc.lmis_hold(rules, groups, bad_eta)
+    assert not ts_dofc.lmis_hold(lmis, bad_eta)
 
 
 def test_inverse_change_of_variables_reproduces_the_lmi():
     """diag(Pi1, I)' BRL(h) diag(Pi1, I) with the recovered controller equals sum hhh Upsilon."""
     spec = ts_dofc.parse_spec(zerar.case2_spec())
-    rules, groups, program = _program(spec, "none")
-    _, point = program.solve(0.8 ** 2)
+    lmis, programs = _programs(spec, "none")
+    rules = lmis.rules
+    _, point = programs.centre(0.8 ** 2)
     controller, P, pi1 = ts_dofc.recover_controller(rules, point)
     for w in (0.0, 0.3, 1.0):
         h = np.array([w, 1 - w])
@@ -293,31 +354,36 @@ def test_verify_passes_for_case1_and_case1_stabilises_better(artifacts, tmp_path
 
 # --- the program written once: numpy sees what the solver constrained ---------------------------
 
-@pytest.mark.parametrize("backend", ["cvxpy", "picos"])
-def test_numpy_evaluation_equals_the_solvers_constraint_matrices(backend):
+@pytest.mark.parametrize("backend, compile", [("cvxpy", "affine"), ("cvxpy", "atoms"), ("picos", "atoms")])
+def test_numpy_evaluation_equals_the_solvers_constraint_matrices(backend, compile):
+    """On every route (the affine maps compiled by cvxpy, synth.lmi's cvxpy route, PICOS) the
+    numpy evaluation of the statement at the solver's answer equals the matrix the solver
+    constrained, and the re-check's matrices are the same functions without the slack t."""
     spec = ts_dofc.parse_spec(zerar.case1_spec())
     solver = {"cvxpy": "CLARABEL", "picos": "cvxopt"}[backend]
-    rules, groups, program = _program(spec, spec.relaxation, backend, solver)
+    lmis, programs = _programs(spec, backend=backend, solver=solver, compile=compile)
     eta = 0.75 ** 2
-    solution = program.program.solve({"eta": eta}, **ts_dofc.solver_attempts(backend, solver)[0])
+    solution = programs._solve("centre", eta, ts_dofc.solver_attempts(backend, solver)[0])
     assert solution.values is not None and solution.report.status in ("optimal", "inaccurate")
-    build = ts_dofc.statement(rules, groups, spec.lyapunov_bound)
-    numpy_matrices = lmi.evaluate(build, solution.values, {"eta": eta})
-    constraints = program.program.statement.constraints
+    if programs.affine:
+        build, params, program = ts_dofc.statement(lmis, "variable"), None, programs._program("affine")
+    else:
+        build, params, program = ts_dofc.statement(lmis, "parameter"), {"eta": eta}, programs._program("centre")
+    numpy_matrices = lmi.evaluate(build, solution.values, params)
+    constraints = program.statement.constraints
     assert [c.name for c in constraints] == list(numpy_matrices)
-    assert len(constraints) == len(groups) + 3
+    assert len(constraints) == len(lmis.conditions) + 3
     for c in constraints:
         native = native_matrix(c, backend)
         scale = max(1.0, float(np.abs(native).max()))
         assert np.allclose(numpy_matrices[c.name], native, rtol=0, atol=1e-9 * scale), c.name
-    # the re-check's matrices are the same functions without the slack t
-    point = ts_dofc.declare_point(lmi.NumpyRoute(solution.values), rules, eta)
+    level = solution.values["eta"] if programs.affine else eta
+    point = ts_dofc.declare_point(lmi.NumpyRoute(solution.values), lmis, level)
     t = solution.values["t"]
-    recheck = ts_dofc.lmi_matrices(rules, groups, point)
-    for g in groups:
-        name = ts_dofc.group_name(g)
-        np.testing.assert_allclose(recheck[name] + t * np.eye(len(recheck[name])), numpy_matrices[name],
-                                   rtol=0, atol=1e-9 * max(1.0, np.abs(recheck[name]).max()))
+    recheck = ts_dofc.lmi_matrices(lmis, point)
+    for cond in lmis.conditions:
+        np.testing.assert_allclose(recheck[cond.name] + t * np.eye(len(recheck[cond.name])), numpy_matrices[cond.name],
+                                   rtol=0, atol=1e-9 * max(1.0, np.abs(recheck[cond.name]).max()))
 
 
 def test_the_catalog_scenario_names_the_plant():

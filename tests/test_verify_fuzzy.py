@@ -76,7 +76,7 @@ def test_a_three_state_user_model_verifies_on_its_exact_ts_model(tmp_path):
     assert "x(0) = [1, -1, 1] on the exact T-S model" in names
     gain = next(c for c in report.checks if c.name.startswith("||v||_2/||w||_2"))
     assert 0.5 * artifact.certificate["gamma"] < gain.value <= artifact.certificate["gamma"]
-    assert len(report.plots) == 1 and report.plots[0].endswith("-regulation.png")
+    assert len(report.plots) == 1 and report.plots[0].endswith("-responses.png")   # regulation and disturbance panels
     # a scenario naming Zerar's plant (2 states) for this 3-state model: one failing check, no simulation
     outcome = verify_dofc.verify(artifact, {"plant": "zerar-eq31"}, None)
     assert [c.passed for c in outcome.checks] == [False]

@@ -398,3 +398,81 @@ def test_the_catalog_scenario_names_the_plant():
     with pytest.raises(SpecError) as err:
         parse_scenario({"initial_state": [1.0, 2.0, 3.0]}, model)
     assert err.value.field == "scenario.initial_state"
+
+
+# --- membership-dependent (fuzzy) Lyapunov function, Polya's relaxation (docs/fuzzy.md section 13) ---
+
+FUZZY_FIELDS = {"relaxation": "polya", "polya_degree": 6, "lyapunov": "fuzzy", "membership_rate_bound": 0.1}
+COMMON_CASE1_GAMMA_MIN = 0.70404     # the common-quadratic design of case 1 (zerar relaxation), rounded down
+
+
+@pytest.fixture(scope="module")
+def fuzzy_artifact():
+    return solve("zerar-ts-case1", FUZZY_FIELDS, options=SolveOptions("cvxpy")).to_dict()
+
+
+def test_fuzzy_lyapunov_design_is_certified_clearly_below_the_common_level(fuzzy_artifact):
+    art = fuzzy_artifact
+    assert art["status"] == "optimal"
+    cert = art["certificate"]
+    assert cert["margins"] and all(v < 0 for v in cert["margins"].values())
+    # numpy's own proof on the published numbers, at every rate vertex hdot = +-phi
+    spec = ts_dofc.parse_spec(art["spec"])
+    proof = ts_dofc.check(spec, art["controller"], cert)
+    assert proof.proven
+    assert any("hdot = (+0.1, -0.1)" in name for name in proof.margins)
+    assert any("hdot = (-0.1, +0.1)" in name for name in proof.margins)
+    assert ts_dofc.REGION_MARGIN in proof.margins
+    # measured 0.67442; the vertex optima (hinfsyn) 0.4587 / 0.6238 bound every design from below
+    assert cert["gamma_min"] < 0.97 * COMMON_CASE1_GAMMA_MIN
+    vertex = [_hinfsyn_gamma(_vertex_spec(zerar.case1_spec(), rule, 1e5)) for rule in spec.rules]
+    assert cert["gamma_min"] >= max(vertex)
+    region = cert["region"]
+    assert region["membership_rate_bound"] == 0.1 and region["level"] > 0
+    assert region["disturbance_energy_bound"] == pytest.approx(region["level"] / cert["gamma"] ** 2)
+    assert art["controller"]["form"] == "fuzzy-lyapunov"
+
+
+def test_fuzzy_check_fails_on_a_perturbed_controller_or_region(fuzzy_artifact):
+    art = fuzzy_artifact
+    spec = ts_dofc.parse_spec(art["spec"])
+    perturbed = copy.deepcopy(art["controller"])
+    perturbed["Dh"] = [(np.array(d) + 0.05).tolist() for d in perturbed["Dh"]]
+    proof = ts_dofc.check(spec, perturbed, art["certificate"])
+    assert not proof.proven and proof.margin > 0
+    # a region 100 times larger than published: the membership rates there exceed phi
+    wide = copy.deepcopy(art["certificate"])
+    wide["region"]["level"] *= 100.0
+    proof = ts_dofc.check(spec, art["controller"], wide)
+    assert not proof.proven
+    assert proof.margins[ts_dofc.REGION_MARGIN] > 0
+    # the common-Lyapunov form is refused for a fuzzy spec
+    with pytest.raises(SpecError):
+        ts_dofc.check(spec, {**art["controller"], "form": "common"}, art["certificate"])
+
+
+def test_fuzzy_design_verifies_on_the_nonlinear_plant_from_inside_its_region(fuzzy_artifact, tmp_path):
+    from verify import verify_artifact
+    report = verify_artifact(fuzzy_artifact, plots_dir=tmp_path)
+    assert report.passed, report.format()
+    names = [c.name for c in report.checks]
+    assert any("on the plant zerar-eq31" in n and "into the certificate's region" in n for n in names)
+    for run in ("regulation", "L2-gain run"):
+        assert any(n.startswith(f"{run} stays in the region") for n in names)
+        assert any(n.startswith(f"{run} stays where the rate bound holds") for n in names)
+    assert report.plots and report.plots[0].endswith("-responses.png")
+
+
+@pytest.mark.parametrize("fields, field", [
+    ({"lyapunov": "fuzzy"}, "membership_rate_bound"),
+    ({"membership_rate_bound": 0.1}, "membership_rate_bound"),
+    ({"lyapunov": "fuzzy", "membership_rate_bound": -1.0}, "membership_rate_bound"),
+    ({"lyapunov": "quartic"}, "lyapunov"),
+    ({"relaxation": "polya", "polya_degree": 99}, "polya_degree"),
+])
+def test_bad_fuzzy_lyapunov_specs_name_the_field(fields, field):
+    raw = zerar.case1_spec()
+    raw.update(fields)
+    with pytest.raises(SpecError) as err:
+        ts_dofc.parse_spec(raw)
+    assert err.value.field == field

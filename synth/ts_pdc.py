@@ -63,6 +63,7 @@ from synth.backends import SolveOptions, SolverReport
 from synth.errors import SpecError
 from synth.kinds import Kind, Synthesis
 from synth.lmi import NUMPY, Route, Statement, bounded_real, min_eig, sym
+from synth.lmi_affine import AffineProgram
 from synth.proof import Margin, Proof, negative_definite, positive_definite
 from synth.spec import check_fields, choice, number
 from synth.status import Status, certified_status
@@ -432,7 +433,14 @@ class _Design:
 
 class _Programs:
     """The min-gamma and centred programs of one relaxation on one route, each built on first use
-    (cvxpy compiles it once and re-solves it with new parameters)."""
+    (cvxpy compiles it once and re-solves it with new parameters).
+
+    The H-infinity design solves each program once (min gamma at the imposed alpha, then the
+    centred program at the design gamma): on cvxpy both are stated through their affine maps
+    (synth.lmi_affine, the same inequalities; cvxpy's atom-by-atom compilation of the two
+    programs cost about 40 solves of this small SDP, bench/bench_fuzzy.py). The decay-rate
+    bisection re-solves the centred program at many alphas, so it keeps synth.lmi's
+    Parameter-ised route."""
 
     def __init__(self, backend: str, solver: str, model: TSModel, relaxation: str, hinf: bool,
                  polya_degree: int = DEFAULT_POLYA_DEGREE):
@@ -446,15 +454,22 @@ class _Programs:
             self._built[name] = lmi.program(self.backend, statement, self.solver)
         return self._built[name]
 
+    def _affine(self) -> bool:
+        return self.backend == "cvxpy" and self.hinf
+
     def min_gamma(self, alpha: float) -> lmi.Solution:
-        program = self._program("min_gamma", min_gamma_statement(self.model, self.relaxation, self.polya_degree))
-        return program.solve({"alpha": alpha}, **self.options)
+        statement = min_gamma_statement(self.model, self.relaxation, self.polya_degree)
+        if self._affine():
+            return AffineProgram(statement, self.solver, objective=("gamma",),
+                                 params={"alpha": alpha}).solve(**self.options)
+        return self._program("min_gamma", statement).solve({"alpha": alpha}, **self.options)
 
     def centred(self, alpha: float, gamma: float | None) -> lmi.Solution:
-        program = self._program("centred", centred_statement(self.model, self.relaxation, self.hinf,
-                                                             self.polya_degree))
+        statement = centred_statement(self.model, self.relaxation, self.hinf, self.polya_degree)
         params = {"alpha": alpha} if gamma is None else {"alpha": alpha, "gamma": gamma}
-        return program.solve(params, **self.options)
+        if self._affine():
+            return AffineProgram(statement, self.solver, objective=("t",), params=params).solve(**self.options)
+        return self._program("centred", statement).solve(params, **self.options)
 
 
 def _solved(solution: lmi.Solution) -> bool:

@@ -89,7 +89,7 @@ TABLE_ROWS = (   # (label, relaxation, polya_degree, lyapunov, membership_rate_b
     ("polya d=6, fuzzy X(h), phi = 10", "polya", 6, "fuzzy", 10.0),
     ("polya d=6, fuzzy X(h), phi = 1", "polya", 6, "fuzzy", 1.0),
     ("polya d=6, fuzzy X(h), phi = 0.1", "polya", 6, "fuzzy", 0.1),
-    ("polya d=10, fuzzy X(h), phi = 0.1", "polya", 10, "fuzzy", 0.1),
+    ("polya d=8, fuzzy X(h), phi = 0.1", "polya", 8, "fuzzy", 0.1),
 )
 
 

@@ -13,8 +13,9 @@ carry D_0 and the stack (D_1, ..., D_m) and whose algebra is numpy's on the stac
 D_i at once. `AffineProgram` states the program to cvxpy as one vector variable v and one
 constraint per inequality, `reshape(F v + d_0) << 0` with F = [vec D_1, ..., vec D_m] (symmetrised),
 which cvxpy compiles as a handful of atoms. The SDP handed to the solver is the same set of
-inequalities: `tests/test_lmi_affine.py` checks entry by entry that each constraint matrix at the
-solver's v equals the numpy route's evaluation of the statement at the same point.
+inequalities: `tests/test_lmi_affine.py` checks entry by entry that each constraint's affine map
+at random v equals the numpy route's evaluation of the statement at the same point, and
+`tests/test_ts_dofc.py` that the matrix cvxpy constrained at the solver's v equals it too.
 
 Objective and the bounds of named scalar unknowns are cvxpy Parameters, so one compilation serves
 several programs over the same inequalities: "minimise eta" and "maximise t at eta <= eta_d" (the

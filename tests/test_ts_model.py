@@ -115,3 +115,20 @@ def test_state_bounds_make_an_unbounded_premise_valid_and_are_checked():
     with pytest.raises(SpecError) as err:
         parse_model(raw)
     assert err.value.field == "model.premises[0].min"
+
+
+def test_membership_rates_match_finite_differences_and_rate_vertices_are_the_polytopes():
+    from synth.ts_model import membership_rate_vertices, membership_rates, premise_slope
+    model = zerar_model()
+    x, xdot, dt = np.array([0.7, -0.2]), np.array([1.3, 0.4]), 1e-7
+    numeric = (model.memberships(x + dt * xdot) - model.memberships(x - dt * xdot)) / (2 * dt)
+    np.testing.assert_allclose(membership_rates(model, x, xdot), numeric, rtol=1e-6, atol=1e-9)
+    # |d/dx sin^2 x| = |sin 2x| <= min(1, 2 |x|)
+    slope = premise_slope(model.premises[0])
+    assert slope.bound(0.1) == pytest.approx(0.2) and slope.bound(3.0) == 1.0
+    assert set(membership_rate_vertices(2, 0.5)) == {(0.5, -0.5), (-0.5, 0.5)}
+    for r in (3, 4):
+        vertices = membership_rate_vertices(r, 1.0)
+        assert all(abs(sum(v)) < 1e-12 and max(map(abs, v)) <= 1.0 + 1e-12 for v in vertices)
+        # every vertex has at most one coordinate strictly inside (-1, 1)
+        assert all(sum(abs(abs(c) - 1.0) > 1e-12 for c in v) <= 1 for v in vertices)

@@ -361,3 +361,18 @@ def test_burst_follows_the_worst_input_direction():
     w = disturbance_signal(Disturbance("sine", 2.0, 10.0, 1.3), 2, v)
     np.testing.assert_allclose(w(0.7), 2.0 * np.abs(v) * np.sin(1.3 * 0.7 + np.angle(v)))
     assert not np.any(w(10.5))                                   # off after the burst
+
+
+def test_polya_relaxation_is_certified_no_worse_than_none_and_fails_perturbed(eq31_all):
+    """Polya's conditions of degree d are implied by degree 0 (= none, scaled), so gamma_polya <=
+    gamma_none up to solver accuracy; the certificate is numpy's, and fails on perturbed gains."""
+    art = solve(pdc_example_spec(), {"relaxation": "polya", "polya_degree": 4}, SolveOptions("cvxpy")).to_dict()
+    assert art["status"] == "optimal" and all(v < 0 for v in art["certificate"]["margins"].values())
+    assert any(name.startswith("Polya4[") for name in art["certificate"]["margins"])
+    gamma_none = eq31_all["cvxpy"]["certificate"]["relaxations"]["none"]["gamma"]
+    assert art["certificate"]["gamma"] <= gamma_none * (1 + 1e-4)
+    spec = ts_pdc.parse_spec(art["spec"])
+    assert ts_pdc.check(spec, art["controller"], art["certificate"]).proven
+    perturbed = copy.deepcopy(art["controller"])
+    perturbed["F"] = [(np.array(k) * 1.5).tolist() for k in perturbed["F"]]
+    assert not ts_pdc.check(spec, perturbed, art["certificate"]).proven

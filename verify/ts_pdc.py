@@ -314,21 +314,26 @@ def verify(artifact: Artifact, scenario: dict, plots_dir: Path | None) -> Outcom
 
 
 def _plot(artifact: Artifact, loop: ClosedLoop, runs, gain_runs, plots_dir: Path) -> Path:
-    rows = 3 if gain_runs else 2
+    """States and control of the initial-state runs; with H-infinity runs, the disturbance
+    response: w(t) and |v(t)| from rest, with each run's measured ratio. A T-S model carries no
+    physical units (eq. 31 has none): the axes say [-]."""
+    rows = 4 if gain_runs else 2
     fig, axes = plotting.figure(rows, size=(8, 2.6 * rows))
     for x0, t, x in runs:
         for s in range(x.shape[1]):
             axes[0].plot(t, x[:, s], label=f"x{s + 1}, x(0) = {x0.tolist()}")
-        axes[1].plot(t, [float(np.ravel(loop.control(xi))[0]) for xi in x], label=f"x(0) = {x0.tolist()}")
-    axes[0].set_ylabel("state")
-    axes[1].set_ylabel("u")
-    axes[0].legend(fontsize=7)
-    axes[1].legend(fontsize=7)
+        axes[1].plot(t, [float(np.ravel(loop.control(xi))[0]) for xi in x], label=f"u, x(0) = {x0.tolist()}")
+    axes[0].set_ylabel("state x [-]")
+    axes[1].set_ylabel("control u [-]")
     for label, t, w, v, ratio in gain_runs:
-        axes[2].plot(t, np.linalg.norm(v, axis=1), label=f"|v|, {label}: ratio {ratio:.4g}")
+        axes[2].plot(t, w[:, 0] if w.ndim == 2 else w, label=f"w1, {label}")
+        axes[3].plot(t, np.linalg.norm(v, axis=1), label=f"|v|, {label}: ||v||/||w|| = {ratio:.4g}")
     if gain_runs:
-        axes[2].set_ylabel("|v| from x(0) = 0")
-        axes[2].legend(fontsize=7)
-    axes[-1].set_xlabel("t [s]")
+        axes[2].set_ylabel("disturbance w [-]")
+        axes[3].set_ylabel("|v(t)| from x(0) = 0 [-]")
+    for ax in axes:
+        ax.set_xlabel("t [s]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
     fig.suptitle(f"{artifact.problem}: PDC state feedback ({artifact.certificate.get('relaxation')})")
     return plotting.save(fig, plots_dir, artifact, "ts-pdc", dpi=110)

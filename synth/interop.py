@@ -127,6 +127,10 @@ def ts_dofc_controller(artifact) -> FuzzyOutputFeedback:
     if artifact.kind != "ts-hinf-dofc":
         raise ValueError(f"not a ts-hinf-dofc artifact: {artifact.kind!r}")
     c = artifact.controller
+    if c.get("form") == "fuzzy-lyapunov":
+        # no rule matrices: its (Ac, Bc, Cc, Dc)(h) are rational in h (docs/fuzzy.md section 13)
+        raise ValueError("a fuzzy-Lyapunov ts-hinf-dofc controller has no rule matrices: use "
+                         "synth.ts_dofc.FuzzyLyapunovController.from_json(controller, rules).blended(h)")
     arr = lambda v: np.atleast_2d(np.array(v, dtype=float))  # noqa: E731
     model = parse_model(artifact.spec["model"], "model")
     return FuzzyOutputFeedback([[[arr(a) for a in aj] for aj in ai] for ai in c["Ac"]],

@@ -476,3 +476,9 @@ def test_bad_fuzzy_lyapunov_specs_name_the_field(fields, field):
     with pytest.raises(SpecError) as err:
         ts_dofc.parse_spec(raw)
     assert err.value.field == field
+
+
+def test_interop_refuses_rule_matrices_of_a_fuzzy_lyapunov_controller(fuzzy_artifact):
+    from synth import interop
+    with pytest.raises(ValueError, match="FuzzyLyapunovController"):
+        interop.ts_dofc_controller(fuzzy_artifact)

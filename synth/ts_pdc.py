@@ -492,9 +492,14 @@ def _finish(design: _Design, values: dict, spec: PdcSpec, alpha: float, gamma: f
     return design
 
 
-def _design_hinf(spec: PdcSpec, relaxation: str, backend: str, solver: str) -> _Design:
+def _design_hinf(spec: PdcSpec, relaxation: str, backend: str, solver: str,
+                 options: SolveOptions | None = None) -> _Design:
+    stage = f"min gamma, then the design point ({relaxation})"
+    report = options.report if options is not None else (lambda *_: None)
     programs = _Programs(backend, solver, spec.model, relaxation, True, spec.polya_degree)
+    report(stage, 0, 2)
     solution = programs.min_gamma(spec.decay_rate)
+    report(stage, 1, 2)
     design = _Design(relaxation, solution.report.status, [solution.report])
     if not _solved(solution):
         return design
@@ -502,6 +507,7 @@ def _design_hinf(spec: PdcSpec, relaxation: str, backend: str, solver: str) -> _
     # The infimum is approached as P grows; back off for a well-conditioned certificate (P8).
     gamma_design = gamma_opt * (1.0 + spec.gamma_margin_rel)
     solution = programs.centred(spec.decay_rate, gamma_design)
+    report(stage, 2, 2)
     design.reports.append(solution.report)
     design.solver_status = solution.report.status
     design.gamma, design.gamma_solver_optimum = gamma_design, gamma_opt
@@ -584,7 +590,7 @@ def synthesize(spec: PdcSpec, options: SolveOptions) -> Synthesis:
     designs = {}
     for k, relaxation in enumerate(relaxations):
         if spec.objective == "hinf":
-            designs[relaxation] = _design_hinf(spec, relaxation, backend, solver)
+            designs[relaxation] = _design_hinf(spec, relaxation, backend, solver, options)
         else:
             designs[relaxation] = _design_decay(spec, relaxation, backend, solver, options)
         options.report("relaxation", k + 1, len(relaxations))

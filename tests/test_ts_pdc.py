@@ -376,3 +376,11 @@ def test_polya_relaxation_is_certified_no_worse_than_none_and_fails_perturbed(eq
     perturbed = copy.deepcopy(art["controller"])
     perturbed["F"] = [(np.array(k) * 1.5).tolist() for k in perturbed["F"]]
     assert not ts_pdc.check(spec, perturbed, art["certificate"]).proven
+
+
+def test_hinf_progress_has_a_known_total():
+    heard = []
+    options = SolveOptions("cvxpy", progress=lambda stage, done, total: heard.append((stage, done, total)))
+    ts_pdc.synthesize(ts_pdc.parse_spec(pdc_example_spec()), options)
+    design = [(done, total) for stage, done, total in heard if stage.startswith("min gamma")]
+    assert design == [(0, 2), (1, 2), (2, 2)]

@@ -15,7 +15,7 @@ from reference import solver_constraint_matrix as native_matrix
 
 from problems.catalog import scenario as catalog_scenario, solve
 from problems.zerar_pdc import eq31_model, pdc_example_spec
-from synth import lmi, ts_pdc
+from synth import lmi, ts_model, ts_pdc
 from synth.artifact import Artifact
 from synth.backends import SolveOptions, check_backend
 from synth.errors import SpecError
@@ -241,12 +241,12 @@ def test_spec_errors_name_the_field(change, field):
 
 
 def test_size_limits_are_refused_at_parse_time():
-    n = ts_pdc.MAX_STATES + 1
+    n = ts_model.MAX_STATES + 1
     model = {"premises": [], "rules": [{"A": (-np.eye(n)).tolist(), "B": np.ones((n, 1)).tolist(),
                                         "C": np.ones((1, n)).tolist()}]}
     with pytest.raises(SpecError) as err:
         parse_spec({"kind": "ts-pdc-state-feedback", "model": model, "objective": "decay-rate"})
-    assert err.value.field == "model.rules[0].A" and "MAX_STATES" in str(err.value)
+    assert err.value.field == "model.rules[0].A" and f"limit of {ts_model.MAX_STATES}" in str(err.value)
 
 
 @pytest.mark.parametrize("change, field", [
@@ -361,3 +361,26 @@ def test_burst_follows_the_worst_input_direction():
     w = disturbance_signal(Disturbance("sine", 2.0, 10.0, 1.3), 2, v)
     np.testing.assert_allclose(w(0.7), 2.0 * np.abs(v) * np.sin(1.3 * 0.7 + np.angle(v)))
     assert not np.any(w(10.5))                                   # off after the burst
+
+
+def test_polya_relaxation_is_certified_no_worse_than_none_and_fails_perturbed(eq31_all):
+    """Polya's conditions of degree d are implied by degree 0 (= none, scaled), so gamma_polya <=
+    gamma_none up to solver accuracy; the certificate is numpy's, and fails on perturbed gains."""
+    art = solve(pdc_example_spec(), {"relaxation": "polya", "polya_degree": 4}, SolveOptions("cvxpy")).to_dict()
+    assert art["status"] == "optimal" and all(v < 0 for v in art["certificate"]["margins"].values())
+    assert any(name.startswith("Polya4[") for name in art["certificate"]["margins"])
+    gamma_none = eq31_all["cvxpy"]["certificate"]["relaxations"]["none"]["gamma"]
+    assert art["certificate"]["gamma"] <= gamma_none * (1 + 1e-4)
+    spec = ts_pdc.parse_spec(art["spec"])
+    assert ts_pdc.check(spec, art["controller"], art["certificate"]).proven
+    perturbed = copy.deepcopy(art["controller"])
+    perturbed["F"] = [(np.array(k) * 1.5).tolist() for k in perturbed["F"]]
+    assert not ts_pdc.check(spec, perturbed, art["certificate"]).proven
+
+
+def test_hinf_progress_has_a_known_total():
+    heard = []
+    options = SolveOptions("cvxpy", progress=lambda stage, done, total: heard.append((stage, done, total)))
+    ts_pdc.synthesize(ts_pdc.parse_spec(pdc_example_spec()), options)
+    design = [(done, total) for stage, done, total in heard if stage.startswith("min gamma")]
+    assert design == [(0, 2), (1, 2), (2, 2)]

@@ -28,6 +28,10 @@ class Entry:
     kind: str
     description: str
     scenario: dict = dataclasses.field(default_factory=dict)   # what verify simulates (kind-specific)
+    # "module:function" (spec, overrides) -> spec: what the problem's own fields become when the
+    # overrides re-target it (fields that belong to the problem's data, e.g. insertions on named
+    # buses of its grid, and the name the re-targeted problem is stored under)
+    retarget: str | None = None
 
 
 CATALOG = {
@@ -55,7 +59,8 @@ CATALOG = {
                             "T-S PDC state feedback, H-infinity (matched load disturbance, Tuan relaxation) "
                             "on plant eq. 31 (seed 000 paper 3)"),
     "lakdja-ieee57-tcsc": Entry("problems.lakdja:spec", "tcsc-placement",
-                                "Optimal TCSC placement by losses on the IEEE 57-bus grid (Lakdja, TCSC transit power control)"),
+                                "Optimal TCSC placement by losses on the IEEE 57-bus grid (Lakdja, TCSC transit power control)",
+                                retarget="problems.lakdja:retarget"),
 }
 
 _cache: dict[str, dict] = {}
@@ -79,12 +84,16 @@ def _entry(name: str) -> Entry:
     return CATALOG[name]
 
 
+def _function(target: str):
+    module_name, function_name = target.split(":")
+    return getattr(importlib.import_module(module_name), function_name)
+
+
 def load_spec(name: str) -> dict:
     """A fresh copy of the catalog problem's spec dict."""
     target = _entry(name).factory
     if name not in _cache:
-        module_name, function_name = target.split(":")
-        _cache[name] = getattr(importlib.import_module(module_name), function_name)()
+        _cache[name] = _function(target)()
     return copy.deepcopy(_cache[name])
 
 
@@ -96,7 +105,11 @@ def scenario(problem: str) -> dict:
 def resolve(name_or_spec: str | Mapping, overrides: Mapping | None = None) -> tuple[str, dict]:
     """(problem name, raw spec dict) from a catalog name, a spec file path, or a spec dict.
 
-    Overrides replace top-level fields of the spec (catalog problems only need what changes).
+    Overrides replace top-level fields of the spec (catalog problems only need what changes); a
+    catalog entry's `retarget` hook first adapts the fields tied to its own data (and may name the
+    result). The problem name is the spec's own `name` field when it has one
+    (`synth.pipeline.problem_name`), else the catalog name or "custom"; a name that is another
+    catalog problem's is refused (SpecError `name`).
     """
     if isinstance(name_or_spec, Mapping):
         problem, raw = "custom", dict(name_or_spec)
@@ -114,8 +127,15 @@ def resolve(name_or_spec: str | Mapping, overrides: Mapping | None = None) -> tu
             raise SpecError("overrides", "expected a JSON object")
         if "kind" in overrides and overrides["kind"] != raw.get("kind"):
             raise SpecError("overrides.kind", "the kind of a catalog problem cannot be overridden")
+        if problem in CATALOG and CATALOG[problem].retarget:
+            raw = _function(CATALOG[problem].retarget)(raw, dict(overrides))
         raw.update(overrides)
-    return problem, raw
+    from synth.pipeline import problem_name
+
+    named = problem_name(raw, problem)
+    if named != problem and named in CATALOG:
+        raise SpecError("name", f"{named!r} is a catalog problem's name; choose another")
+    return named, raw
 
 
 def read_spec_file(path: str | Path) -> Any:

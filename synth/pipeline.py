@@ -8,6 +8,7 @@ on what it receives, which is the same re-check on the same JSON numbers.
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,6 +20,27 @@ from synth.kinds import Kind, Synthesis
 from synth.proof import Proof
 from synth.spec import spec_to_dict, to_jsonable, to_plain
 from synth.status import Status, certified_status
+
+
+# Every spec, of every kind, may carry a top-level `name`: the problem name its artifact is stored
+# under (instead of "custom", or of the catalog name a re-targeted problem started from). It names
+# the request, it is not part of the problem: it is dropped before the kind validates the spec, so
+# it never enters the normalised spec or its digest. It becomes a key chunk of the service
+# (synth/controllers/<problem>/<digest>), hence the restricted alphabet.
+NAME_FIELD = "name"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
+
+def problem_name(raw: Mapping, default: str) -> str:
+    """The spec's own `name` when it has one, else `default`; SpecError naming `name` when it is
+    not 1-64 letters, digits, '.', '_' or '-' starting with a letter or digit."""
+    if not isinstance(raw, Mapping) or NAME_FIELD not in raw:
+        return default
+    name = raw[NAME_FIELD]
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise SpecError(NAME_FIELD, "expected 1-64 letters, digits, '.', '_' or '-' starting with a "
+                                    f"letter or digit (the name the artifact is stored under); got {name!r}")
+    return name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +65,8 @@ def normalise(raw: Mapping, *, allow_local_files: bool = True) -> Normalised:
     if not isinstance(raw, Mapping):
         raise SpecError("spec", f"expected a JSON object, got {type(raw).__name__}")
     raw = to_plain(dict(raw))
+    problem_name(raw, "custom")              # a bad name is refused like any bad field
+    raw.pop(NAME_FIELD, None)                # not part of the problem: outside the digest
     kind = kinds.get(raw.get("kind"))
     if not allow_local_files:
         kind.refuse_local_files(raw)
@@ -105,7 +129,8 @@ def solve(raw: Mapping, options: SolveOptions | None = None, *, problem: str = "
     options : SolveOptions, optional
         Backend, solver, progress callback and process count; none of them enters the digest.
     problem : str
-        The name the artifact is stored under (a catalog name, or "custom").
+        The name the artifact is stored under (a catalog name, or "custom") when the spec has no
+        `name` field of its own (`problem_name`).
 
     Returns
     -------
@@ -114,6 +139,7 @@ def solve(raw: Mapping, options: SolveOptions | None = None, *, problem: str = "
         certificate (`certificate.margin < 0`).
     """
     options = options or SolveOptions()
+    problem = problem_name(raw, problem)
     norm = normalise(raw, allow_local_files=allow_local_files)
     if options.backend is None:
         options = dataclasses.replace(options, backend=norm.kind.default_backend)

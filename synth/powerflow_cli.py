@@ -1,4 +1,4 @@
-"""`synth powerflow CASE_OR_FILE [--tcsc FROM-TO@ALPHA_DEG] [--q-limits] [--json]`.
+"""`synth powerflow CASE_OR_FILE [--tcsc FROM-TO@ALPHA_DEG] [--q-limits] [--json] [--summary]`.
 
 Runs the AC power flow of `synth.grid.powerflow` on a shipped MATPOWER case ("case57",
 `synth.grid.cases`) or any MATPOWER version-2 file. `--tcsc 52-53@148` inserts a TCSC at firing
@@ -8,8 +8,12 @@ eq. 5 of Lakdja, "Transit power control using thyristor controlled series capaci
 X_L and X_C default to that module's 0.3 and 0.1 pu). Registered into `synth` by synth/cli.py
 (INTERNAL_COMMAND_MODULES).
 
+The output is a summary and three tables, one row per bus, branch and generator
+(`synth.grid.powerflow.result_tables`: voltages and injections, branch flows at both ends with
+the series losses, generator P and Q with their limits); `--summary` prints the summary only.
 With --json the output is one JSON object: losses_mw, losses_mvar, iterations,
-max_mismatch_pu, solve_s, buses [{bus, vm_pu, va_deg}], plus case, converged and tcsc.
+max_mismatch_pu, solve_s, converged, case, source, tcsc and the tables `buses`, `branches`,
+`generators`.
 """
 from __future__ import annotations
 
@@ -44,8 +48,8 @@ def parse_tcsc(text: str) -> TcscInsertion:
     Raises
     ------
     SpecError
-        Field ``tcsc``: not FROM-TO@ALPHA or FROM-TO/CIRCUIT@ALPHA, alpha not a finite number,
-        circuit below 1.
+        Field ``tcsc``: not FROM-TO@ALPHA or FROM-TO/CIRCUIT@ALPHA, alpha not a finite number or
+        outside [90, 180] deg, circuit below 1.
     """
     match = _TCSC_PATTERN.match(text or "")
     if match is None:
@@ -57,6 +61,9 @@ def parse_tcsc(text: str) -> TcscInsertion:
         raise SpecError("tcsc", f"firing angle {match.group(4)!r} is not a number") from None
     if not math.isfinite(alpha_deg):
         raise SpecError("tcsc", f"firing angle must be finite, got {match.group(4)!r}")
+    if not 90.0 <= alpha_deg <= 180.0:
+        raise SpecError("tcsc", f"firing angle {alpha_deg:g} deg in {text!r} is outside [90, 180] deg, "
+                                f"where the thyristors conduct symmetrically (eq. 3)")
     circuit = int(match.group(3)) if match.group(3) else 1
     if circuit < 1:
         raise SpecError("tcsc", f"circuit numbers start at 1, got {circuit}")
@@ -83,9 +90,11 @@ def series_reactances_with_tcsc(grid, insertions: list[TcscInsertion], x_l_pu: f
     Raises
     ------
     SpecError
-        Field ``tcsc``: no such bus or branch, a resonance angle, zero series impedance.
+        Field ``tcsc``: no such bus or branch, an angle within
+        `synth.tcsc.device.RESONANCE_TOLERANCE_DEG` of a resonance, zero series impedance.
     """
-    from synth.tcsc.device import tcsc_reactance_pu   # lazily: only the --tcsc path needs it
+    # lazily: only the --tcsc path needs the device model
+    from synth.tcsc.device import firing_angle_problem, tcsc_reactance_pu
 
     x_pu = grid.x_pu.copy()
     described = []
@@ -95,10 +104,10 @@ def series_reactances_with_tcsc(grid, insertions: list[TcscInsertion], x_l_pu: f
         except SpecError as exc:
             raise SpecError("tcsc", exc.reason) from None
         k = int(parallel[insertion.circuit - 1])
+        problem = firing_angle_problem(insertion.alpha_deg, x_l_pu, x_c_pu)
+        if problem is not None:
+            raise SpecError("tcsc", f"{insertion.from_bus}-{insertion.to_bus}: {problem}")
         x_tcsc_pu = float(tcsc_reactance_pu(insertion.alpha_deg, x_l_pu, x_c_pu))
-        if not math.isfinite(x_tcsc_pu):
-            raise SpecError("tcsc", f"alpha = {insertion.alpha_deg:g} deg is a resonance angle of "
-                                    f"X_L = {x_l_pu:g}, X_C = {x_c_pu:g} pu: infinite reactance")
         x_pu[k] += x_tcsc_pu
         if x_pu[k] == 0 and grid.r_pu[k] == 0:
             raise SpecError("tcsc", f"branch {insertion.from_bus}-{insertion.to_bus} would have "
@@ -132,7 +141,8 @@ def power_flow_report(case_or_file: str, *, tcsc: list[str] | None = None,
     Returns
     -------
     dict
-        `PowerFlowResult.to_dict()` plus case, source, tcsc and, with `q_limits`,
+        `PowerFlowResult.to_dict(grid)` (the summary and the bus, branch and generator tables of
+        `synth.grid.powerflow.result_tables`) plus case, source, tcsc and, with `q_limits`,
         q_limited_generators (1-based).
     """
     from synth.grid.cases import load_case
@@ -154,7 +164,7 @@ def power_flow_report(case_or_file: str, *, tcsc: list[str] | None = None,
     result = solve_power_flow(grid, x_pu=x_pu, tol_pu=tol_pu, max_iter=max_iter,
                               enforce_q_limits=q_limits, **start)
     report = {"case": case.name, "source": case.source}
-    report.update(result.to_dict())
+    report.update(result.to_dict(grid))
     report["tcsc"] = described
     if q_limits:
         report["q_limited_generators"] = [int(g) + 1 for g in result.q_limited_gens]
@@ -166,9 +176,11 @@ def cmd_powerflow(args: argparse.Namespace) -> int:
                                tol_pu=args.tol, max_iter=args.max_iter,
                                flat_start=args.flat_start, x_l_pu=args.x_l_pu, x_c_pu=args.x_c_pu)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(json.dumps(report, indent=2, allow_nan=False))
     else:
         print(format_report(report))
+        if not args.summary:
+            print(format_tables(report))
     return 0
 
 
@@ -187,7 +199,37 @@ def format_report(report: dict) -> str:
     low = min(buses, key=lambda b: b["vm_pu"])
     high = max(buses, key=lambda b: b["vm_pu"])
     lines.append(f"|V| from {low['vm_pu']:.4f} pu (bus {low['bus']}) to {high['vm_pu']:.4f} pu "
-                 f"(bus {high['bus']}); --json lists every bus")
+                 f"(bus {high['bus']}); generation {sum(g['p_mw'] for g in report['generators'] if g['in_service']):.4f} MW, "
+                 f"{sum(g['q_mvar'] for g in report['generators'] if g['in_service']):.4f} Mvar")
+    return "\n".join(lines)
+
+
+def _number(value, width: int, digits: int) -> str:
+    return f"{'-':>{width}}" if value is None else f"{value:>{width}.{digits}f}"
+
+
+def format_tables(report: dict) -> str:
+    """The bus, branch and generator tables of a report as text, one row per element."""
+    lines = ["", "buses", f"{'bus':>6} {'type':>4} {'vm_pu':>8} {'va_deg':>9} {'p_gen_mw':>10} {'q_gen_mvar':>10} "
+             f"{'p_load_mw':>10} {'q_load_mvar':>11} {'p_shunt_mw':>10} {'q_shunt_mvar':>12}"]
+    for b in report["buses"]:
+        lines.append(f"{b['bus']:>6} {b['type']:>4} {b['vm_pu']:>8.5f} {b['va_deg']:>9.4f} {b['p_gen_mw']:>10.4f} "
+                     f"{b['q_gen_mvar']:>10.4f} {b['p_load_mw']:>10.4f} {b['q_load_mvar']:>11.4f} "
+                     f"{b['p_shunt_mw']:>10.4f} {b['q_shunt_mvar']:>12.4f}")
+    lines += ["", "branches (flows into the branch at each end; series losses)",
+              f"{'index':>6} {'from':>6} {'to':>6} {'on':>3} {'trf':>3} {'p_from_mw':>10} {'q_from_mvar':>11} "
+              f"{'p_to_mw':>10} {'q_to_mvar':>10} {'loss_mw':>9} {'loss_mvar':>10}"]
+    for r in report["branches"]:
+        lines.append(f"{r['index']:>6} {r['from_bus']:>6} {r['to_bus']:>6} {'y' if r['in_service'] else 'n':>3} "
+                     f"{'y' if r['transformer'] else 'n':>3} {r['p_from_mw']:>10.4f} {r['q_from_mvar']:>11.4f} "
+                     f"{r['p_to_mw']:>10.4f} {r['q_to_mvar']:>10.4f} {r['loss_mw']:>9.5f} {r['loss_mvar']:>10.5f}")
+    lines += ["", "generators",
+              f"{'index':>6} {'bus':>6} {'on':>3} {'p_mw':>10} {'q_mvar':>10} {'q_min_mvar':>10} {'q_max_mvar':>10} "
+              f"{'vm_set_pu':>9} {'at_q_limit':>10}"]
+    for g in report["generators"]:
+        lines.append(f"{g['index']:>6} {g['bus']:>6} {'y' if g['in_service'] else 'n':>3} {g['p_mw']:>10.4f} "
+                     f"{g['q_mvar']:>10.4f} {_number(g['q_min_mvar'], 10, 2)} {_number(g['q_max_mvar'], 10, 2)} "
+                     f"{g['vm_set_pu']:>9.4f} {'yes' if g['at_q_limit'] else '':>10}")
     return "\n".join(lines)
 
 
@@ -217,5 +259,8 @@ def register(sub) -> None:
                    help="start from |V| = 1, angle 0 instead of the case's voltages")
     p.add_argument("--tol", type=_positive_float, default=1e-8, help="mismatch tolerance, pu")
     p.add_argument("--max-iter", type=int, default=30, help="Newton iterations per solve")
-    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--json", action="store_true",
+                   help="print the result as JSON (summary, and the bus, branch and generator tables)")
+    p.add_argument("--summary", action="store_true",
+                   help="text output: the summary lines only, without the bus, branch and generator tables")
     p.set_defaults(func=cmd_powerflow)

@@ -441,6 +441,78 @@ def test_cli_tcsc_is_a_series_reactance_change(capsys):
     assert report["losses_mw"] == pytest.approx(direct.losses_mw, abs=1e-9)
 
 
+def test_cli_json_tables_agree_with_pypower_on_case118(capsys):
+    """`synth powerflow case118 --json`: every bus, branch and generator row against PYPOWER's
+    runpf on the same data, to 1e-6 (MW, Mvar, pu, deg); the per-branch losses against the
+    series losses computed from PYPOWER's own voltages and end flows."""
+    report = json.loads(_run_cli(["powerflow", "case118", "--json", "--tol", "1e-10"], capsys))
+    case = load_case("case118")
+    reference = _runpf(_pypower_case(case))
+    bus, gen, branch = reference["bus"], reference["gen"], reference["branch"]
+    rows = report["buses"]
+    assert [r["bus"] for r in rows] == bus[:, 0].astype(int).tolist()
+    np.testing.assert_allclose([r["vm_pu"] for r in rows], bus[:, 7], rtol=0, atol=1e-6)
+    np.testing.assert_allclose([r["va_deg"] for r in rows], bus[:, 8], rtol=0, atol=1e-6)
+    np.testing.assert_allclose([r["p_load_mw"] for r in rows], bus[:, PD], atol=1e-9)
+    branches = report["branches"]
+    assert len(branches) == branch.shape[0] == 186
+    for name, column in (("p_from_mw", 13), ("q_from_mvar", 14), ("p_to_mw", 15), ("q_to_mvar", 16)):
+        np.testing.assert_allclose([r[name] for r in branches], branch[:, column], rtol=0, atol=1e-6, err_msg=name)
+    # series losses: P from the two end flows (the charging and an ideal transformer are
+    # lossless); Q is the end flows plus the charging the line generates at its two ends
+    np.testing.assert_allclose([r["loss_mw"] for r in branches], branch[:, 13] + branch[:, 15], rtol=0, atol=1e-6)
+    vm = dict(zip(bus[:, 0].astype(int), bus[:, 7]))
+    tap = np.where(branch[:, 8] == 0, 1.0, branch[:, 8])
+    charging = branch[:, BR_B] / 2 * (np.array([vm[int(b)] for b in branch[:, 0]]) ** 2 / tap ** 2
+                                      + np.array([vm[int(b)] for b in branch[:, 1]]) ** 2) * case.base_mva
+    np.testing.assert_allclose([r["loss_mvar"] for r in branches], branch[:, 14] + branch[:, 16] + charging,
+                               rtol=0, atol=1e-6)
+    assert sum(r["loss_mw"] for r in branches) == pytest.approx(report["losses_mw"], abs=1e-9)
+    generators = report["generators"]
+    assert [g["bus"] for g in generators] == gen[:, 0].astype(int).tolist()
+    np.testing.assert_allclose([g["p_mw"] for g in generators], gen[:, 1], rtol=0, atol=1e-6)
+    np.testing.assert_allclose([g["q_mvar"] for g in generators], gen[:, 2], rtol=0, atol=1e-6)
+    # each bus balances: generation - load - shunt = what leaves into its branches
+    leaving = {r["bus"]: 0.0 for r in rows}
+    for r in branches:
+        leaving[r["from_bus"]] += r["p_from_mw"]
+        leaving[r["to_bus"]] += r["p_to_mw"]
+    for r in rows:
+        assert r["p_gen_mw"] - r["p_load_mw"] - r["p_shunt_mw"] == pytest.approx(leaving[r["bus"]], abs=1e-6)
+
+
+def test_cli_text_tables_and_summary(capsys):
+    text = _run_cli(["powerflow", "case14"], capsys)
+    assert "buses" in text and "branches" in text and "generators" in text
+    assert "loss_mw" in text and "q_mvar" in text
+    assert len(text.splitlines()) > 14 + 20 + 5
+    short = _run_cli(["powerflow", "case14", "--summary"], capsys)
+    assert "loss_mw" not in short and "losses 13.3933 MW" in short
+    # infinite Q limits (PEGASE) are null in the JSON, which has no infinity
+    report = json.loads(_run_cli(["powerflow", "case1354pegase", "--json"], capsys))
+    assert any(g["q_max_mvar"] is None for g in report["generators"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tcsc", "52-53@60"], r"firing angle 60 deg .* outside \[90, 180\] deg"),
+    (["--tcsc", "52-53@200"], r"firing angle 200 deg .* outside \[90, 180\] deg"),
+    (["--tcsc", "52-53@123.5932", "--x-l-pu", "0.1", "--x-c-pu", "0.3"],
+     r"within 2 deg of the resonance of eq. 5 at 123.5932 deg"),
+    (["--tcsc", "52-53@125", "--x-l-pu", "0.1", "--x-c-pu", "0.3"], r"within 2 deg of the resonance"),
+])
+def test_cli_refuses_firing_angles_out_of_range_or_near_resonance(argv, message):
+    from synth.powerflow_cli import power_flow_report
+    options = {"tcsc": [argv[1]]}
+    if len(argv) > 2:
+        options.update(x_l_pu=float(argv[3]), x_c_pu=float(argv[5]))
+    with pytest.raises(SpecError, match=message) as caught:
+        power_flow_report("case57", **options)
+    assert caught.value.field == "tcsc"
+    # an angle 2 deg away from the resonance is accepted
+    if len(argv) > 2:
+        assert power_flow_report("case57", tcsc=["52-53@126"], x_l_pu=0.1, x_c_pu=0.3)["converged"]
+
+
 @pytest.mark.parametrize("text, message", [
     ("52-53", "FROM-TO@ALPHA_DEG"),
     ("52-53@abc", "not a number"),

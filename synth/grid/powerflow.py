@@ -190,18 +190,89 @@ class PowerFlowResult:
     q_limited_gens: np.ndarray = dataclasses.field(default=None, repr=False)  # gens held at a Q limit
     ref: np.ndarray = dataclasses.field(default=None, repr=False)         # final slack bus(es)
 
-    def to_dict(self) -> dict:
-        """JSON-ready summary: totals, convergence, and the bus voltages."""
-        return {
+    def to_dict(self, grid: Grid | None = None) -> dict:
+        """JSON-ready summary: totals, convergence, and the bus voltages; with the `grid` it was
+        solved on, the three result tables of `result_tables` (buses with their injections,
+        branches, generators) in place of the bare voltages."""
+        summary = {
             "converged": bool(self.converged),
             "iterations": int(self.iterations),
             "max_mismatch_pu": float(self.max_mismatch_pu),
             "losses_mw": float(self.losses_mw),
             "losses_mvar": float(self.losses_mvar),
             "solve_s": float(self.solve_s),
-            "buses": [{"bus": int(b), "vm_pu": float(m), "va_deg": float(a)}
-                      for b, m, a in zip(self.bus_ids, self.vm_pu, self.va_deg)],
         }
+        if grid is None:
+            summary["buses"] = [{"bus": int(b), "vm_pu": float(m), "va_deg": float(a)}
+                                for b, m, a in zip(self.bus_ids, self.vm_pu, self.va_deg)]
+        else:
+            summary.update(result_tables(grid, self))
+        return summary
+
+
+BUS_TYPE_NAMES = {PQ: "PQ", PV: "PV", REF: "REF", 4: "isolated"}
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def result_tables(grid: Grid, result: PowerFlowResult) -> dict:
+    """The solution as three tables, one row per bus, branch and generator (pandapower's
+    res_bus, res_line/res_trafo, res_gen), units in the names.
+
+    Rows:
+
+    - ``buses``: bus (IEEE number), type (the case's PQ/PV/REF/isolated), vm_pu, va_deg,
+      p_gen_mw / q_gen_mvar (in-service generators at the bus), p_load_mw / q_load_mvar,
+      p_shunt_mw / q_shunt_mvar (consumed by the bus shunt at |V|: G_s |V|^2, -B_s |V|^2); the
+      power leaving the bus into its branches is p_gen - p_load - p_shunt (likewise Q).
+    - ``branches``: index (0-based row of the case's branch table), from_bus, to_bus,
+      in_service, transformer, p_from_mw / q_from_mvar / p_to_mw / q_to_mvar (into the branch at
+      each end), loss_mw / loss_mvar (the series loss |V_f/N - V_t|^2 conj(y_s), section 4:
+      p_from + p_to = loss_mw; the Q ends also carry the line charging).
+    - ``generators``: index (0-based row of the case's gen table), bus, in_service, p_mw,
+      q_mvar, q_min_mvar, q_max_mvar (None when unlimited: JSON has no infinity), vm_set_pu,
+      at_q_limit (held at a limit by the Q-limit loop, section 5).
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid `result` was solved on.
+    result : PowerFlowResult
+
+    Returns
+    -------
+    dict
+        {"buses": [...], "branches": [...], "generators": [...]}, plain Python numbers.
+    """
+    base = grid.base_mva
+    vm2 = result.vm_pu ** 2
+    on = grid.gen_on
+    p_gen = np.bincount(grid.gen_bus[on], weights=result.pg_pu[on] * base, minlength=grid.n_bus)
+    q_gen = np.bincount(grid.gen_bus[on], weights=result.qg_pu[on] * base, minlength=grid.n_bus)
+    p_shunt, q_shunt = grid.gs_pu * vm2 * base, 0.0 - grid.bs_pu * vm2 * base
+    buses = [{"bus": int(grid.bus_ids[i]), "type": BUS_TYPE_NAMES.get(int(grid.bus_type[i]), "?"),
+              "vm_pu": float(result.vm_pu[i]), "va_deg": float(result.va_deg[i]),
+              "p_gen_mw": float(p_gen[i]), "q_gen_mvar": float(q_gen[i]),
+              "p_load_mw": float(grid.pd_pu[i] * base), "q_load_mvar": float(grid.qd_pu[i] * base),
+              "p_shunt_mw": float(p_shunt[i]), "q_shunt_mvar": float(q_shunt[i])}
+             for i in range(grid.n_bus)]
+    ids = grid.bus_ids
+    branches = [{"index": k, "from_bus": int(ids[grid.from_bus[k]]), "to_bus": int(ids[grid.to_bus[k]]),
+                 "in_service": bool(grid.branch_on[k]), "transformer": bool(grid.is_transformer[k]),
+                 "p_from_mw": float(result.branch_pf_mw[k]), "q_from_mvar": float(result.branch_qf_mvar[k]),
+                 "p_to_mw": float(result.branch_pt_mw[k]), "q_to_mvar": float(result.branch_qt_mvar[k]),
+                 "loss_mw": float(result.branch_loss_mw[k]), "loss_mvar": float(result.branch_loss_mvar[k])}
+                for k in range(grid.n_branch)]
+    limited = set(int(g) for g in (result.q_limited_gens if result.q_limited_gens is not None else ()))
+    generators = [{"index": g, "bus": int(ids[grid.gen_bus[g]]), "in_service": bool(on[g]),
+                   "p_mw": float(result.pg_pu[g] * base), "q_mvar": float(result.qg_pu[g] * base),
+                   "q_min_mvar": _finite_or_none(grid.qmin_pu[g] * base),
+                   "q_max_mvar": _finite_or_none(grid.qmax_pu[g] * base),
+                   "vm_set_pu": float(grid.vg_pu[g]), "at_q_limit": g in limited}
+                  for g in range(grid.n_gen)]
+    return {"buses": buses, "branches": branches, "generators": generators}
 
 
 def _generator_outputs(grid: Grid, ybus: sp.csr_matrix, v: np.ndarray, ref: np.ndarray,
@@ -316,23 +387,95 @@ def solve_power_flow(grid: Grid, *, x_pu: np.ndarray | None = None, tol_pu: floa
     vm0 = grid.vm0_pu if vm0_pu is None else _bus_vector(grid, vm0_pu, "vm0_pu")
     va0 = grid.va0_rad if va0_rad is None else _bus_vector(grid, va0_rad, "va0_rad")
 
+    ref0 = grid.ref.copy()
+    v0 = initial_voltage(grid, vm0, va0, grid.pq)
+    solved = newton_with_q_limits(grid, adm.ybus, v0, tol_pu=tol_pu, max_iter=max_iter,
+                                  enforce_q_limits=enforce_q_limits)
+    newton, ref, limited = solved.newton, solved.ref, solved.limited
+    v = newton.v
+    if not newton.converged:
+        result = _assemble(grid, adm, v, np.where(grid.gen_on, solved.pg_pu, 0.0), np.zeros(grid.n_gen),
+                           False, solved.iterations, newton.max_mismatch_pu, start, limited, ref)
+        if raise_on_failure:
+            raise PowerFlowNotConverged(solved.iterations, newton.max_mismatch_pu, newton.reason,
+                                        result=result)
+        return result
+    if limited.size and not np.array_equal(ref, ref0):
+        # keep the original slack's angle (runpf.m)
+        v = v * np.exp(1j * (va0[ref0[0]] - np.angle(v[ref0[0]])))
+    return _assemble(grid, adm, v, np.where(grid.gen_on, solved.pg_pu, 0.0), solved.qg_pu, True,
+                     solved.iterations, newton.max_mismatch_pu, start, limited, ref)
+
+
+@dataclasses.dataclass(frozen=True)
+class LimitedNewton:
+    """Newton-Raphson with (or without) the generators' reactive limits: the last run, the
+    Newton steps of all runs, the generator outputs, and the classification it ended with
+    (generators held at a limit are fixed injections, their buses PQ)."""
+    newton: NewtonResult
+    iterations: int
+    pg_pu: np.ndarray
+    qg_pu: np.ndarray
+    ref: np.ndarray
+    pv: np.ndarray
+    pq: np.ndarray
+    sbus: np.ndarray
+    limited: np.ndarray
+
+
+def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol_pu: float = 1e-8,
+                         max_iter: int = 30, enforce_q_limits: bool = True,
+                         keep_jacobian: bool = False) -> LimitedNewton:
+    """MATPOWER 8.1's runpf.m loop (docs/powerflow.md, section 5) from the start voltage `v0`.
+
+    Solve; compute the generator outputs (pfsoln.m); with `enforce_q_limits`, hold every
+    generator outside [Qmin, Qmax] (5e-6 MVA tolerance) at its limit as a fixed injection, turn
+    its bus PQ, re-classify (a new slack if the slack lost its voltage control) and solve again
+    from the last solution, until no generator violates a limit. The angle shift of a moved
+    slack is the caller's (`solve_power_flow`).
+
+    Parameters
+    ----------
+    grid : Grid
+    ybus : sparse matrix
+        The admittance to solve with (e.g. with a TCSC's reactance).
+    v0 : ndarray
+        Start voltages, voltage-controlled buses at their set-points (`initial_voltage`).
+    tol_pu, max_iter : float, int
+        Per Newton run.
+    enforce_q_limits : bool
+        Without it: one Newton run and the generator outputs.
+    keep_jacobian : bool
+        Factorise J at the final solution for the final classification (`NewtonResult.jacobian`
+        of the last run), for the adjoint.
+
+    Returns
+    -------
+    LimitedNewton
+        `newton.converged` False when a run failed.
+
+    Raises
+    ------
+    PowerFlowNotConverged
+        Every remaining PV/slack generator violates the same limit.
+    SpecError
+        Field ``enforce_q_limits``: a limited slack in a case with several slacks.
+    """
     pg = grid.pg_pu.copy()
     qg = grid.qg_pu.copy()
     bus_type = grid.bus_type.copy()       # working copy: Q-limited buses turn PQ
     ref, pv, pq = grid.ref, grid.pv, grid.pq
-    ref0 = ref.copy()
     limited = np.zeros(0, dtype=np.int64)
-    v0 = initial_voltage(grid, vm0, va0, pq)
     total_iterations = 0
     tol_q = Q_LIMIT_TOLERANCE_MVAR / grid.base_mva
     while True:
         sbus = make_sbus(grid, grid.gen_on, qg, grid.pd_pu, grid.qd_pu, pg)
-        newton = newton_raphson(adm.ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter)
+        newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter)
         total_iterations += newton.iterations
         v = newton.v
         if not newton.converged:
             break
-        pg, qg = _generator_outputs(grid, adm.ybus, v, ref, bus_type, pg, qg)
+        pg, qg = _generator_outputs(grid, ybus, v, ref, bus_type, pg, qg)
         if not enforce_q_limits:
             break
         over = np.flatnonzero(grid.gen_on & (qg > grid.qmax_pu + tol_q))
@@ -360,19 +503,17 @@ def solve_power_flow(grid: Grid, *, x_pu: np.ndarray | None = None, tol_pu: floa
             bus_type[pv] = PV
         limited = np.r_[limited, newly]
         v0 = v                            # next solve from this solution (runpf.m: V0 = V)
-
-    if not newton.converged:
-        result = _assemble(grid, adm, v, np.where(grid.gen_on, pg, 0.0), np.zeros(grid.n_gen),
-                           False, total_iterations, newton.max_mismatch_pu, start, limited, ref)
-        if raise_on_failure:
-            raise PowerFlowNotConverged(total_iterations, newton.max_mismatch_pu, newton.reason,
-                                        result=result)
-        return result
-    if limited.size and not np.array_equal(ref, ref0):
-        # keep the original slack's angle (runpf.m)
-        v = v * np.exp(1j * (va0[ref0[0]] - np.angle(v[ref0[0]])))
-    return _assemble(grid, adm, v, np.where(grid.gen_on, pg, 0.0), qg, True, total_iterations,
-                     newton.max_mismatch_pu, start, limited, ref)
+    if keep_jacobian and newton.converged:
+        pvpq = np.r_[pv, pq].astype(np.int64)
+        pq_index = np.asarray(pq, dtype=np.int64)
+        csr = sorted_csr(ybus)
+        try:
+            factor = _jacobian_pattern(csr, pvpq, pq_index).factorise(csr, newton.v)
+        except RuntimeError:
+            factor = None
+        newton = dataclasses.replace(newton, jacobian=factor)
+    return LimitedNewton(newton, total_iterations, pg, qg, np.asarray(ref), np.asarray(pv),
+                         np.asarray(pq), sbus, limited)
 
 
 def _bus_vector(grid: Grid, value, field: str) -> np.ndarray:

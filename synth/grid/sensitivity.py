@@ -46,10 +46,13 @@ class StatePositions:
         return int(self.pvpq.size + self.pq.size)
 
 
-def state_positions(grid: Grid) -> StatePositions:
-    """The Newton system's layout for the grid's own classification (pvpq = [pv, pq])."""
-    pvpq = np.r_[grid.pv, grid.pq].astype(np.int64)
-    pq = np.asarray(grid.pq, dtype=np.int64)
+def state_positions(grid: Grid, pv: np.ndarray | None = None, pq: np.ndarray | None = None) -> StatePositions:
+    """The Newton system's layout (pvpq = [pv, pq]) for the grid's own classification, or for
+    the given PV and PQ buses (after generators were held at their Q limits)."""
+    pv = grid.pv if pv is None else pv
+    pq = grid.pq if pq is None else pq
+    pvpq = np.r_[pv, pq].astype(np.int64)
+    pq = np.asarray(pq, dtype=np.int64)
     p_row = np.full(grid.n_bus, -1, dtype=np.int64)
     p_row[pvpq] = np.arange(pvpq.size)
     q_row = np.full(grid.n_bus, -1, dtype=np.int64)
@@ -127,7 +130,8 @@ class LossSensitivity:
 
 
 def loss_sensitivity(grid: Grid, admittance: Admittance, v: np.ndarray,
-                     jacobian: JacobianFactor | None = None) -> LossSensitivity:
+                     jacobian: JacobianFactor | None = None, *,
+                     positions: StatePositions | None = None) -> LossSensitivity:
     """Adjoint sensitivity of the series active losses to every branch's series reactance.
 
     Parameters
@@ -138,8 +142,11 @@ def loss_sensitivity(grid: Grid, admittance: Admittance, v: np.ndarray,
     v : ndarray
         A power-flow solution, pu.
     jacobian : JacobianFactor, optional
-        The Newton Jacobian factorised at `v` for the grid's classification
+        The Newton Jacobian factorised at `v` for the classification
         (`NewtonResult.jacobian`); factorised here when not given.
+    positions : StatePositions, optional
+        The Newton layout of the classification `v` was solved with (default the grid's own;
+        another after generators were held at their Q limits).
 
     Returns
     -------
@@ -152,7 +159,7 @@ def loss_sensitivity(grid: Grid, admittance: Admittance, v: np.ndarray,
         `jacobian` was factorised at another voltage or for another classification.
     """
     start = time.perf_counter()
-    positions = state_positions(grid)
+    positions = state_positions(grid) if positions is None else positions
     d_va, d_vm = dsbus_dv(admittance.ybus, v)
     # column sums: dL/dtheta_j = sum_i Re dS_i/dtheta_j, likewise for |V_j|
     g_va = np.bincount(d_va.indices, weights=d_va.data.real, minlength=grid.n_bus)
@@ -181,7 +188,8 @@ def _adjoint_directional_mw(grid, admittance, v, adjoint, positions, d_ys) -> np
 
 
 def loss_change_along_admittance_mw(grid: Grid, admittance: Admittance, sensitivity: LossSensitivity,
-                                    x_added_pu: np.ndarray) -> np.ndarray:
+                                    x_added_pu: np.ndarray, *,
+                                    positions: StatePositions | None = None) -> np.ndarray:
     """First-order loss change of adding x_added_pu[k] to branch k's reactance, each branch on
     its own, linearised in the series admittance rather than the reactance.
 
@@ -206,7 +214,7 @@ def loss_change_along_admittance_mw(grid: Grid, admittance: Admittance, sensitiv
     x_new = admittance.x_pu + np.asarray(x_added_pu, dtype=float)
     d_ys = np.zeros(grid.n_branch, dtype=complex)
     d_ys[on] = series_admittance(grid.r_pu[on], x_new[on]) - admittance.ys_pu[on]
-    positions = state_positions(grid)
+    positions = state_positions(grid) if positions is None else positions
     return _adjoint_directional_mw(grid, admittance, sensitivity.v, sensitivity.adjoint, positions, d_ys)
 
 

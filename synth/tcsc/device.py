@@ -34,6 +34,11 @@ ALPHA_BLOCKED_DEG = 180.0
 
 CAPACITIVE, INDUCTIVE = "capacitive", "inductive"
 
+# Firing angles closer than this to a resonance of eq. 5 are refused (spec zones, insertions and
+# `synth powerflow --tcsc`): X_TCSC grows like 1 / (alpha - alpha_r) there (with X_L = 0.1,
+# X_C = 0.3 pu: 6.5 pu at 1 deg, 4.7e6 pu at 1e-6 deg), and verification demands this margin.
+RESONANCE_TOLERANCE_DEG = 2.0
+
 
 # --------------------------------------------------------------------------------------------
 # 1. Reactance of the TCSC (eq. 3-5) and its derivative
@@ -286,6 +291,32 @@ def resonance_distance_deg(alpha_min_deg: float, alpha_max_deg: float,
         else:
             distance = min(distance, alpha_min_deg - r if r < alpha_min_deg else r - alpha_max_deg)
     return float(distance)
+
+
+def firing_angle_problem(alpha_deg: float, x_l_pu: float, x_c_pu: float) -> str | None:
+    """Why a firing angle cannot be used, or None when it can.
+
+    Refused: angles outside [90, 180] deg (the thyristors conduct symmetrically only there,
+    eq. 3) and angles within `RESONANCE_TOLERANCE_DEG` of a resonance of eq. 5.
+
+    Parameters
+    ----------
+    alpha_deg : float
+        Firing angle, deg.
+    x_l_pu, x_c_pu : float
+        Reactor and capacitor reactances, pu.
+    """
+    if not ALPHA_FULL_CONDUCTION_DEG <= alpha_deg <= ALPHA_BLOCKED_DEG:
+        return (f"firing angle {alpha_deg:g} deg is outside [{ALPHA_FULL_CONDUCTION_DEG:g}, "
+                f"{ALPHA_BLOCKED_DEG:g}] deg, where the thyristors conduct symmetrically (eq. 3)")
+    for alpha_r in resonance_angles_deg(x_l_pu, x_c_pu):
+        if abs(alpha_deg - alpha_r) < RESONANCE_TOLERANCE_DEG:
+            with np.errstate(divide="ignore"):
+                x = tcsc_reactance_pu(alpha_deg, x_l_pu, x_c_pu)
+            return (f"firing angle {alpha_deg:g} deg is within {RESONANCE_TOLERANCE_DEG:g} deg of the "
+                    f"resonance of eq. 5 at {alpha_r:.4f} deg (X_L = {x_l_pu:g}, X_C = {x_c_pu:g} pu; "
+                    f"X_TCSC = {x:+.4g} pu)")
+    return None
 
 
 def physical_zones(x_l_pu: float = DEFAULT_X_L_PU, x_c_pu: float = DEFAULT_X_C_PU) -> list[dict]:

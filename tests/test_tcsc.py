@@ -408,6 +408,10 @@ def _spec(**changes):
     ({"jobs": 2}, "jobs"),                      # an execution option, not part of the problem
     ({"candidates": [[22, 99]]}, "candidates[0]"),
     ({"firing": 1}, "firing"),
+    ({"q_limits": "yes"}, "q_limits"),
+    ({"screening": "sometimes"}, "screening"),
+    ({"zones": [{"name": "c", "alpha_deg": 126.0, "alpha_min_deg": 124.5, "alpha_max_deg": 130.0}],
+      "x_l_pu": 0.1, "x_c_pu": 0.3, "insertions": [], "place_in_zones": ["c"]}, "zones[0]"),   # 0.9 deg from resonance
 ])
 def test_bad_specs_name_the_field(changes, field):
     with pytest.raises(SpecError) as info:
@@ -489,10 +493,213 @@ def test_spec_with_several_devices_and_listed_candidates():
     assert cert["candidates"] == 4 and len(cert["ranking"]) == 4
     several = cert["multi_device"]
     assert [(d["from_bus"], d["to_bus"]) for d in several["devices"]] == [(22, 23), (41, 42)]
-    assert several["losses_mw"] < cert["losses_mw"] - 0.01
+    # the key figure is the joint losses of both devices, re-solved from the case's start
+    assert cert["losses_mw"] == pytest.approx(several["losses_mw"], abs=1e-9)
+    assert cert["losses_mw"] < cert["best_per_zone"]["capacitive"]["losses_mw"] - 0.01
     joint = several["joint_optimiser"]
     assert joint["method"] == "sqp-osqp" and joint["calls"] == len(joint["per_call"]) >= 2
     assert {"iterations", "power_flows", "rejected_steps", "qp_failures", "fallbacks"} <= set(joint)
+    devices = artifact.controller["devices"]
+    assert [(d["from_bus"], d["to_bus"], d["zone"]) for d in devices] == [(22, 23, "capacitive"), (41, 42, "capacitive")]
+    assert {k: artifact.controller[k] for k in devices[0]} == devices[0]
+    assert cert["margin"] < 0
+
+
+def _several_devices_artifact():
+    from problems.catalog import solve
+    return solve("lakdja-ieee57-tcsc", {"devices": 3, "place_in_zones": ["capacitive"], "insertions": [],
+                                        "candidates": [[22, 23], [22, 38], [41, 42], [49, 50], [23, 24]]})
+
+
+def test_several_devices_are_verified_together_and_a_perturbed_one_fails(tmp_path):
+    """`synth verify` re-solves the power flow with all devices (losses as certified), checks each
+    device's neighbours with the others held, and the kind's check re-proves all of them: moving
+    the THIRD device's angle breaks both."""
+    from synth.artifact import Artifact
+    from synth.pipeline import check_artifact
+    from verify import verify_artifact
+
+    artifact = _several_devices_artifact()
+    assert artifact.status == "optimal" and len(artifact.controller["devices"]) == 3
+    report = verify_artifact(artifact, plots_dir=tmp_path)
+    assert report.passed, [c.name for c in report.checks if not c.passed]
+    names = [c.name for c in report.checks]
+    assert any("with all 3 devices" in n for n in names)
+    assert sum("others held" in n for n in names) == 3
+    assert check_artifact(artifact).proven
+    data = artifact.to_dict()
+    third = data["controller"]["devices"][2]
+    third["alpha_deg"] = 150.0
+    third["x_tcsc_pu"] = device.tcsc_reactance_pu(150.0, X_L, X_C)    # consistent with eq. 5, not optimal
+    tampered = Artifact.from_dict(data)
+    proof = check_artifact(tampered)
+    assert not proof.proven
+    assert proof.margins["|losses - certified losses| (MW)"] > 0
+    assert not verify_artifact(tampered).passed
+    data["controller"]["devices"][2]["branch_index"] = data["controller"]["devices"][0]["branch_index"]
+    assert not check_artifact(Artifact.from_dict(data)).proven        # two devices on one branch
+
+
+# ------------------------------------------------------- screening at grid scale -----------
+
+@pytest.mark.parametrize("case", ["case57", "case118"])
+def test_screened_placement_equals_the_exhaustive_one(case):
+    """The screened placement (predictions for every line, exact NLPs in the order of their
+    optimistic bounds) finds the exhaustive run's best branch, angle and losses in both of the
+    paper's zones, every exact result lies above its bound, and the pairs it screened out have
+    bounds above the best losses."""
+    from synth.tcsc import screening
+
+    grid = load_grid(case)
+    base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
+    context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
+    lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
+    exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines])
+    screened, reports, _ = screening.place_screened(context, lines, device.PAPER_ZONES)
+    for zone, report in zip(device.PAPER_ZONES, reports):
+        best = min((r for r in exhaustive if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+        found = min((r for r in screened if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+        assert (found.branch, found.alpha_deg, found.losses_mw) == (best.branch, best.alpha_deg, best.losses_mw)
+        assert not report.fallback and report.worst_bound_ratio < 1.0
+        assert report.exact + report.screened_out == len(lines) and report.exact < len(lines) / 2
+        assert report.smallest_screened_bound_mw >= best.losses_mw
+        # every pair solved exactly gives the same result as in the exhaustive run
+        same = {(r.branch, r.zone): r for r in exhaustive}
+        for r in screened:
+            if r.zone == zone.name and r.solved:
+                assert same[(r.branch, r.zone)].losses_mw == r.losses_mw
+
+
+def test_prediction_matches_exact_power_flows_where_it_converged():
+    """The loss estimate (one Woodbury Newton step, the branch's own balance solved, chord steps,
+    the adjoint-weighted residual) against the exact power flow on case57 lines, at X_lo of the
+    capacitive zone: within KAPPA * baseMVA * residual + the floor wherever the exact power flow
+    converges (the error model the screening relies on), and to 1e-6 MW where the residual is
+    below 1e-8 pu."""
+    from synth.grid.sensitivity import state_positions
+    from synth.tcsc import screening
+
+    grid = load_grid("case57")
+    base = pf.solve_power_flow(grid, tol_pu=1e-12)
+    sb = screening.screening_base(grid, base.v, pf.make_sbus(grid), state_positions(grid), grid.x_pu)
+    lines = np.flatnonzero(grid.branch_on & ~grid.is_transformer)
+    x_lo = CAPACITIVE.reactance_range_pu(X_L, X_C)[0]
+    estimate = screening.predict(sb, lines, np.full((lines.size, 1), x_lo), outer_iterations=2)
+    checked = tight = 0
+    for i, k in enumerate(lines):
+        x = grid.x_pu.copy()
+        x[k] += x_lo
+        exact = pf.solve_power_flow(grid, x_pu=x, tol_pu=1e-12, raise_on_failure=False,
+                                    vm0_pu=base.vm_pu, va0_rad=base.va_rad)
+        if not exact.converged:
+            continue
+        residual = estimate.residual_pu[i, 0]
+        error = abs(estimate.losses_mw[i, 0] - exact.losses_mw)
+        assert error <= screening.KAPPA * grid.base_mva * residual + screening.FLOOR_MW, (k, error, residual)
+        checked += 1
+        if residual < 1e-8:
+            tight += 1
+            assert error < 1e-6
+    assert checked >= 55 and tight >= 30
+
+
+def test_screened_spec_goes_through_the_kind_with_its_report():
+    from problems.catalog import solve
+
+    artifact = solve("lakdja-ieee57-tcsc", {"screening": "screened"})
+    assert artifact.status == "optimal"
+    cert = artifact.certificate
+    assert cert["placement_method"] == "screened"
+    assert (artifact.controller["from_bus"], artifact.controller["to_bus"], artifact.controller["alpha_deg"]) == (22, 23, 142.0)
+    assert cert["losses_mw"] == pytest.approx(27.83086, abs=1e-4)
+    screening = cert["screening"]
+    assert [z["zone"] for z in screening["zones"]] == ["capacitive", "inductive"]
+    assert all(z["smallest_screened_bound_mw"] >= z["best_losses_mw"] for z in screening["zones"])
+    assert screening["exact_nlps"] + screening["screened_out"] == 126
+    # the field is part of the problem: another digest than the exhaustive run's
+    exhaustive = solve("lakdja-ieee57-tcsc", {"place_in_zones": ["capacitive"], "screening": "exhaustive"})
+    assert exhaustive.certificate["placement_method"] == "exhaustive"
+
+
+# ------------------------------------------------ generator reactive limits in the NLP -----
+
+def test_q_limits_switch_generators_along_the_nlp():
+    """With q_limits every power flow of the NLP is runpf's Q-limit loop: the NLP's losses at its
+    optimum equal `solve_power_flow(..., enforce_q_limits=True)` there, differ from the losses
+    without limits, and the certificate re-proves the limited solution."""
+    from problems.catalog import solve
+
+    grid = load_grid("case118")
+    base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU, enforce_q_limits=True)
+    assert base.q_limited_gens.size == 6
+    limited = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C, q_limits=True)
+    plain = placement.PlacementContext(grid, pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU).v,
+                                       pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
+    k = grid.find_branch(38, 65)
+    with_limits = placement.place_on_branch(limited, k, CAPACITIVE)
+    without = placement.place_on_branch(plain, k, CAPACITIVE)
+    assert with_limits.solved and without.solved
+    x = grid.x_pu.copy()
+    x[k] += with_limits.x_tcsc_pu
+    again = pf.solve_power_flow(grid, x_pu=x, tol_pu=1e-12, enforce_q_limits=True)
+    assert with_limits.losses_mw == pytest.approx(again.losses_mw, abs=1e-7)
+    assert abs(with_limits.losses_mw - without.losses_mw) > 0.01
+    artifact = solve("lakdja-ieee57-tcsc", {"case": "case118", "q_limits": True, "place_in_zones": ["capacitive"],
+                                            "candidates": [[38, 65], [30, 38], [8, 30], [64, 65], [26, 30]]})
+    assert artifact.status == "optimal" and artifact.certificate["q_limits"]
+    assert artifact.certificate["margin"] < 0
+    assert len(artifact.certificate["q_limited_generators"]) >= 1
+
+
+# ------------------------------------------------------ names, re-targeting, progress -----
+
+def test_retargeted_placement_drops_the_papers_insertions_and_gets_its_own_name():
+    from problems.catalog import resolve
+    from synth.pipeline import normalise
+
+    problem, raw = resolve("lakdja-ieee57-tcsc", {"case": "case14"})
+    assert problem == "lakdja-tcsc-case14" and raw["insertions"] == []
+    named, raw_named = resolve("lakdja-ieee57-tcsc", {"case": "case14", "name": "my-grid"})
+    assert named == "my-grid"
+    # the name is not part of the problem: same digest
+    assert normalise(raw).digest == normalise(raw_named).digest
+    kept, raw_kept = resolve("lakdja-ieee57-tcsc", {"x_l_pu": 0.3})
+    assert kept == "lakdja-ieee57-tcsc" and len(raw_kept["insertions"]) == 2
+    with pytest.raises(SpecError) as info:
+        resolve("lakdja-ieee57-tcsc", {"name": "zerar-ts-case1"})
+    assert info.value.field == "name"
+    with pytest.raises(SpecError) as info:
+        resolve({**raw, "name": "no/slashes"})
+    assert info.value.field == "name"
+
+
+def test_a_custom_spec_is_stored_under_its_name(tmp_path):
+    from synth.cli import main
+
+    from problems.catalog import resolve
+    _, raw = resolve("lakdja-ieee57-tcsc", {"case": "case14", "place_in_zones": ["capacitive"]})
+    spec_file = tmp_path / "spec.json"
+    spec_file.write_text(json.dumps({**raw, "name": "tcsc-on-14"}))
+    out = tmp_path / "a.json"
+    assert main(["solve", str(spec_file), "--out", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["problem"] == "tcsc-on-14" and "name" not in data["spec"]
+
+
+def test_progress_is_throttled_with_a_known_total():
+    from synth.backends import SolveOptions
+
+    calls = []
+    options = SolveOptions(progress=lambda stage, done, total: calls.append((stage, done, total)))
+    progress = kind._Progress(options)
+    for done in range(1, 127):
+        progress("placement", done, 126)
+    for done in range(1, 9):
+        progress("screening", done, 8)
+    placement_calls = [c for c in calls if c[0] == "placement"]
+    assert 2 <= len(placement_calls) <= 11 and placement_calls[-1] == ("placement", 126, 126)
+    assert all(total == 126 for _, _, total in placement_calls)
+    assert [c for c in calls if c[0] == "screening"][-1] == ("screening", 8, 8)
 
 
 def test_digest_covers_the_grid_content_and_remote_paths_are_refused(tmp_path):

@@ -1,9 +1,11 @@
 """Verification of a `tcsc-placement` artifact (docs/tcsc.md, section 8).
 
-1. The power flow is solved again from the artifact alone (its spec and controller): the
-   firing angle is turned into X_TCSC by eq. 5 again, the residual recomputed in numpy from a
-   fresh Y_bus, the losses compared with the certificate, and the optimum checked against its
-   neighbours in the zone.
+1. The power flow is solved again from the artifact alone (its spec and controller), with every
+   device of `controller.devices` (one, or several placed jointly) and, when the spec asks, the
+   generators' reactive limits: each firing angle is turned into X_TCSC by eq. 5 again, the
+   residual recomputed in numpy from a fresh Y_bus, the losses (all devices together) compared
+   with the certificate, and each device's angle checked against its neighbours in the zone
+   (the others held).
 2. Quasi-static closed loop: the loads are ramped from 90 % to 110 % in steps while the TCSC
    flow controller (alpha as a Newton state, eq. 6) holds the branch's active flow at the
    setpoint it had at the optimum. At every step the reachable flow range of the zone is
@@ -11,7 +13,9 @@
    must hold the setpoint exactly where it is reachable and say "unreachable" (a clear error;
    it then saturates at the zone limit nearest the setpoint) where it is not, with alpha always
    inside its zone and away from resonance. Bus voltages are reported against 0.94-1.06 pu and
-   compared with the uncompensated grid.
+   compared with the uncompensated grid. With several devices the first one controls its
+   branch's flow and the others stay at their certified angles; the ramp's power flows are
+   without Q limits (the flow controller has none).
 """
 from __future__ import annotations
 
@@ -67,32 +71,36 @@ def _outside_band(vm: np.ndarray) -> int:
     return int(np.sum((vm < low - 1e-12) | (vm > high + 1e-12)))
 
 
-def _with_tcsc(grid: Grid, k: int, x_tcsc_pu: float) -> np.ndarray:
-    x = grid.x_pu.copy()
+def _with_tcsc(grid: Grid, k: int, x_tcsc_pu: float, x_pu: np.ndarray | None = None) -> np.ndarray:
+    x = (grid.x_pu if x_pu is None else x_pu).copy()
     x[k] += x_tcsc_pu
     return x
 
 
 def load_ramp(grid: Grid, k: int, zone: TcscZone, x_l_pu: float, x_c_pu: float,
-              p_setpoint_mw: float, alpha_start_deg: float) -> list[RampStep]:
-    """The flow controller over LOAD_FACTORS, each step warm-started from the previous one."""
+              p_setpoint_mw: float, alpha_start_deg: float, x_others_pu: np.ndarray | None = None,
+              progress=None) -> list[RampStep]:
+    """The flow controller over LOAD_FACTORS, each step warm-started from the previous one;
+    `x_others_pu` holds the branch reactances with the other devices in series (default: the
+    case's)."""
+    x_fixed = grid.x_pu.copy() if x_others_pu is None else x_others_pu
     steps = []
     alpha_prev, v_prev = alpha_start_deg, None
     for factor in LOAD_FACTORS:
         g = _scaled_grid(grid, float(factor))
         ends = []
         for alpha_end in (zone.alpha_min_deg, zone.alpha_max_deg):
-            result = solve_power_flow(g, x_pu=_with_tcsc(g, k, tcsc_reactance_pu(alpha_end, x_l_pu, x_c_pu)),
+            result = solve_power_flow(g, x_pu=_with_tcsc(g, k, tcsc_reactance_pu(alpha_end, x_l_pu, x_c_pu), x_fixed),
                                          tol_pu=1e-10, raise_on_failure=False)
             ends.append((result.branch_pf_mw[k] if result.converged else math.nan, alpha_end, result))
         p_ends = sorted(e[0] for e in ends)
         reachable = bool(all(math.isfinite(p) for p in p_ends)
                          and p_ends[0] - FLOW_HOLD_MW <= p_setpoint_mw <= p_ends[1] + FLOW_HOLD_MW)
         try:
-            control = hold_branch_flow(g, k, p_setpoint_mw, zone, x_l_pu, x_c_pu,
+            control = hold_branch_flow(g, k, p_setpoint_mw, zone, x_l_pu, x_c_pu, x_pu=x_fixed,
                                             v0=v_prev, alpha0_deg=alpha_prev)
             held, alpha, p_from, diagnosis = True, control.alpha_deg, control.p_from_mw, ""
-            mismatch = recheck_mismatch_pu(g, _with_tcsc(g, k, control.x_tcsc_pu), control.v)
+            mismatch = recheck_mismatch_pu(g, _with_tcsc(g, k, control.x_tcsc_pu, x_fixed), control.v)
             v = control.v
         except SynthError as exc:
             # saturated: the controller sits at the zone end nearest the setpoint
@@ -101,7 +109,7 @@ def load_ramp(grid: Grid, k: int, zone: TcscZone, x_l_pu: float, x_c_pu: float,
             p_end, alpha, result = min(ends, key=lambda e: abs(e[0] - p_setpoint_mw) if math.isfinite(e[0]) else math.inf)
             p_from = p_end
             v = result.v
-            mismatch = recheck_mismatch_pu(g, _with_tcsc(g, k, tcsc_reactance_pu(alpha, x_l_pu, x_c_pu)), v)
+            mismatch = recheck_mismatch_pu(g, _with_tcsc(g, k, tcsc_reactance_pu(alpha, x_l_pu, x_c_pu), x_fixed), v)
         plain = solve_power_flow(g, tol_pu=1e-10, raise_on_failure=False)
         vm = np.abs(v)
         steps.append(RampStep(float(factor), held, reachable, diagnosis, float(alpha), float(p_from),
@@ -109,51 +117,92 @@ def load_ramp(grid: Grid, k: int, zone: TcscZone, x_l_pu: float, x_c_pu: float,
                               float(vm.max()), _outside_band(vm), _outside_band(plain.vm_pu),
                               float(plain.vm_pu.min()), float(plain.vm_pu.max())))
         alpha_prev, v_prev = alpha, v
+        if progress is not None:
+            progress("load ramp", len(steps), len(LOAD_FACTORS))
     return steps
 
 
-def verify(artifact, scenario: dict, plots_dir: Path | None) -> Outcome:
+def _devices(controller: dict) -> list[dict]:
+    return controller.get("devices") or [controller]
+
+
+def _solved(grid: Grid, spec, x_pu: np.ndarray):
+    """Power flow (Q limits as the spec says) and its residual recomputed from a fresh Y_bus."""
+    result = solve_power_flow(grid, x_pu=x_pu, tol_pu=1e-10, enforce_q_limits=spec.q_limits,
+                              raise_on_failure=False)
+    if not result.converged:
+        return result, math.inf
+    return result, recheck_mismatch_pu(grid, x_pu, result.v, limited_gens=result.q_limited_gens,
+                                       qg_pu=result.qg_pu)
+
+
+def verify(artifact, scenario: dict, plots_dir: Path | None, progress=None) -> Outcome:
     spec = parse_spec(artifact.spec)
     controller, certificate = artifact.controller, artifact.certificate
     grid = load_grid(spec.case, spec.case_sha256)
-    zone = spec.zone(controller["zone"])
-    k = int(controller["branch_index"])
+    devices = _devices(controller)
     checks: list[Check] = []
-
-    names_match = (int(grid.bus_ids[grid.from_bus[k]]), int(grid.bus_ids[grid.to_bus[k]])) == (
-        int(controller["from_bus"]), int(controller["to_bus"]))
-    checks.append(Check("controller branch index names the branch from_bus-to_bus",
-                        f"{controller['from_bus']}-{controller['to_bus']}", f"branch {k}", bool(names_match)))
-    alpha = float(controller["alpha_deg"])
+    differing = sorted(name for name, value in devices[0].items() if controller.get(name) != value)
+    checks.append(Check("controller fields equal its first device's", differing, [], not differing))
+    x_all = grid.x_pu.copy()
+    for i, device in enumerate(devices):
+        label = "" if len(devices) == 1 else f" (device {i}, {device['from_bus']}-{device['to_bus']})"
+        k = int(device["branch_index"])
+        zone_i = spec.zone(device["zone"])
+        names_match = (int(grid.bus_ids[grid.from_bus[k]]), int(grid.bus_ids[grid.to_bus[k]])) == (
+            int(device["from_bus"]), int(device["to_bus"]))
+        checks.append(Check(f"branch index names the branch from_bus-to_bus{label}",
+                            f"{device['from_bus']}-{device['to_bus']}", f"branch {k}", bool(names_match)))
+        alpha_i = float(device["alpha_deg"])
+        x_i = tcsc_reactance_pu(alpha_i, spec.x_l_pu, spec.x_c_pu)
+        checks.append(at_most(f"|X_TCSC(alpha) by eq. 5 - x_tcsc_pu|{label} (pu)",
+                              abs(x_i - float(device["x_tcsc_pu"])), 1e-9))
+        checks.append(Check(f"alpha inside its zone{label} (deg)", alpha_i,
+                            [zone_i.alpha_min_deg, zone_i.alpha_max_deg],
+                            bool(zone_i.alpha_min_deg <= alpha_i <= zone_i.alpha_max_deg)))
+        x_all[k] += x_i
+    first = devices[0]
+    zone = spec.zone(first["zone"])
+    k = int(first["branch_index"])
+    alpha = float(first["alpha_deg"])
     x_tcsc = tcsc_reactance_pu(alpha, spec.x_l_pu, spec.x_c_pu)
-    checks.append(at_most("|X_TCSC(alpha) by eq. 5 - controller x_tcsc_pu| (pu)",
-                          abs(x_tcsc - float(controller["x_tcsc_pu"])), 1e-9))
-    checks.append(Check("alpha inside its zone (deg)", alpha, [zone.alpha_min_deg, zone.alpha_max_deg],
-                        bool(zone.alpha_min_deg <= alpha <= zone.alpha_max_deg)))
+    x_others = x_all.copy()
+    x_others[k] -= x_tcsc
 
-    # 1. the power flow again, from the case's own start point
-    solved = solve_power_flow(grid, x_pu=_with_tcsc(grid, k, x_tcsc), tol_pu=1e-10, raise_on_failure=False)
-    mismatch = recheck_mismatch_pu(grid, _with_tcsc(grid, k, x_tcsc), solved.v) if solved.converged else math.inf
-    checks.append(at_most("power-flow mismatch with the TCSC, recomputed (pu)", mismatch, MISMATCH_BOUND_PU))
-    checks.append(at_most("|losses - certified losses_mw| (MW)",
+    # 1. the power flow again, from the case's own start point, with every device
+    solved, mismatch = _solved(grid, spec, x_all)
+    together = "" if len(devices) == 1 else f" with all {len(devices)} devices"
+    checks.append(at_most(f"power-flow mismatch{together}, recomputed (pu)", mismatch, MISMATCH_BOUND_PU))
+    checks.append(at_most(f"|losses{together} - certified losses_mw| (MW)",
                           abs(solved.losses_mw - float(certificate["losses_mw"])), LOSS_AGREEMENT_MW))
-    checks.append(at_most("|reactive losses - certified losses_mvar| (Mvar)",
+    checks.append(at_most(f"|reactive losses{together} - certified losses_mvar| (Mvar)",
                           abs(solved.losses_mvar - float(certificate["losses_mvar"])), LOSS_AGREEMENT_MW))
-    base = solve_power_flow(grid, tol_pu=1e-10)
+    base = solve_power_flow(grid, tol_pu=1e-10, enforce_q_limits=spec.q_limits)
     checks.append(at_most("|base losses - certified base_losses_mw| (MW)",
                           abs(base.losses_mw - float(certificate["base_losses_mw"])), LOSS_AGREEMENT_MW))
     checks.append(at_least("loss reduction of the placement (MW)", base.losses_mw - solved.losses_mw, 0.0))
-    neighbours = [a for a in (alpha - NEIGHBOUR_STEP_DEG, alpha + NEIGHBOUR_STEP_DEG)
-                  if zone.alpha_min_deg <= a <= zone.alpha_max_deg]
-    neighbour_losses = [solve_power_flow(grid, x_pu=_with_tcsc(grid, k, tcsc_reactance_pu(a, spec.x_l_pu, spec.x_c_pu)),
-                                            tol_pu=1e-10).losses_mw for a in neighbours]
-    checks.append(at_least(f"losses at alpha +- {NEIGHBOUR_STEP_DEG} deg in the zone minus losses at alpha (MW)",
-                           min(neighbour_losses) - solved.losses_mw, -1e-9))
+    for i, device in enumerate(devices):
+        label = "" if len(devices) == 1 else f" of device {i} ({device['from_bus']}-{device['to_bus']}, others held)"
+        k_i, zone_i, alpha_i = int(device["branch_index"]), spec.zone(device["zone"]), float(device["alpha_deg"])
+        x_i = tcsc_reactance_pu(alpha_i, spec.x_l_pu, spec.x_c_pu)
+        neighbours = [a for a in (alpha_i - NEIGHBOUR_STEP_DEG, alpha_i + NEIGHBOUR_STEP_DEG)
+                      if zone_i.alpha_min_deg <= a <= zone_i.alpha_max_deg]
+        neighbour_losses = []
+        for a in neighbours:
+            x_n = x_all.copy()
+            x_n[k_i] += tcsc_reactance_pu(a, spec.x_l_pu, spec.x_c_pu) - x_i
+            neighbour_losses.append(_solved(grid, spec, x_n)[0].losses_mw)
+        checks.append(at_least(f"losses at alpha +- {NEIGHBOUR_STEP_DEG} deg in the zone{label} minus losses at "
+                               f"alpha (MW)", min(neighbour_losses) - solved.losses_mw, -1e-9))
 
-    # 2. the flow controller over the load ramp
-    p_setpoint = float(controller["p_setpoint_mw"])
+    # 2. the flow controller of the first device over the load ramp (without Q limits)
+    p_setpoint = float(first["p_setpoint_mw"])
     checks.append(at_most("|setpoint - flow at the optimum| (MW)", abs(solved.branch_pf_mw[k] - p_setpoint), 1e-6))
-    steps = load_ramp(grid, k, zone, spec.x_l_pu, spec.x_c_pu, p_setpoint, alpha)
+    if spec.q_limits:
+        # the setpoint was certified with Q limits; the ramp's flows have none: start from the
+        # flow of the same devices without them
+        p_setpoint = float(solve_power_flow(grid, x_pu=x_all, tol_pu=1e-10).branch_pf_mw[k])
+    steps = load_ramp(grid, k, zone, spec.x_l_pu, spec.x_c_pu, p_setpoint, alpha, x_others, progress)
     outside_zone = max(max(zone.alpha_min_deg - s.alpha_deg, s.alpha_deg - zone.alpha_max_deg, 0.0) for s in steps)
     checks.append(at_most("alpha outside its zone over the load ramp (deg)", outside_zone, 0.0))
     resonance = min(resonance_distance_deg(s.alpha_deg, s.alpha_deg, spec.x_l_pu, spec.x_c_pu) for s in steps)
@@ -186,29 +235,43 @@ def verify(artifact, scenario: dict, plots_dir: Path | None) -> Outcome:
 
 
 def _plot(plots_dir: Path, artifact, controller: dict, zone, p_setpoint: float, steps: list[RampStep]) -> Path:
+    """Three panels over the load ramp (load in % of the case on the x axis): the firing angle in
+    its zone, the controlled branch's flow against its setpoint and the zone's reachable band, and
+    the extreme bus voltages with and without the TCSC against the 0.94-1.06 pu band."""
     lam = [100 * s.load_factor for s in steps]
-    fig, axes = plotting.figure(3, size=(7, 8), sharex=True)
+    branch = f"{controller['from_bus']}-{controller['to_bus']}"
+    fig, axes = plotting.figure(3, size=(7.5, 8.5), sharex=True)
     ax = axes[0]
-    ax.plot(lam, [s.alpha_deg for s in steps], "o-", label="firing angle")
-    ax.axhspan(zone.alpha_min_deg, zone.alpha_max_deg, color="tab:green", alpha=0.1, label=f"{zone.name} zone")
-    ax.set_ylabel("alpha (deg)")
-    ax.legend(loc="best")
+    ax.plot(lam, [s.alpha_deg for s in steps], "o-", label=f"firing angle alpha on {branch} (deg)")
+    ax.axhspan(zone.alpha_min_deg, zone.alpha_max_deg, color="tab:green", alpha=0.1,
+               label=f"{zone.name} zone [{zone.alpha_min_deg:g}, {zone.alpha_max_deg:g}] deg")
+    ax.set_ylabel("firing angle alpha (deg)")
+    ax.set_title("TCSC firing angle")
+    ax.legend(loc="best", fontsize=8)
     ax = axes[1]
     ax.fill_between(lam, [s.p_reachable_mw[0] for s in steps], [s.p_reachable_mw[1] for s in steps],
-                    color="tab:orange", alpha=0.3, label="reachable in the zone")
-    ax.plot(lam, [s.p_from_mw for s in steps], "o-", label="branch flow")
-    ax.axhline(p_setpoint, color="k", ls="--", label="setpoint")
-    ax.set_ylabel(f"P {controller['from_bus']}-{controller['to_bus']} (MW)")
-    ax.legend(loc="best")
-    ax = axes[2]
-    ax.plot(lam, [s.vm_min_pu for s in steps], "o-", color="tab:blue", label="min |V| with TCSC")
-    ax.plot(lam, [s.vm_max_pu for s in steps], "o-", color="tab:red", label="max |V| with TCSC")
-    ax.plot(lam, [s.vm_min_without_tcsc_pu for s in steps], "x:", color="tab:blue", label="min |V| without")
-    ax.plot(lam, [s.vm_max_without_tcsc_pu for s in steps], "x:", color="tab:red", label="max |V| without")
-    for bound in VOLTAGE_BAND_PU:
-        ax.axhline(bound, color="grey", ls="--")
-    ax.set_ylabel("|V| (pu)")
-    ax.set_xlabel("load (% of the case)")
+                    color="tab:orange", alpha=0.3, label="reachable in the zone (MW)")
+    ax.plot(lam, [s.p_from_mw for s in steps], "o-", label=f"from-end flow P {branch} (MW)")
+    ax.axhline(p_setpoint, color="k", ls="--", label=f"setpoint {p_setpoint:.3f} MW")
+    ax.set_ylabel(f"active flow P {branch} (MW)")
+    ax.set_title("flow control")
     ax.legend(loc="best", fontsize=8)
-    fig.suptitle(f"{artifact.problem}: TCSC flow control over a +-10 % load ramp")
+    ax = axes[2]
+    ax.plot(lam, [s.vm_min_pu for s in steps], "o-", color="tab:blue", label="min |V| with TCSC (pu)")
+    ax.plot(lam, [s.vm_max_pu for s in steps], "o-", color="tab:red", label="max |V| with TCSC (pu)")
+    ax.plot(lam, [s.vm_min_without_tcsc_pu for s in steps], "x:", color="tab:blue", label="min |V| without (pu)")
+    ax.plot(lam, [s.vm_max_without_tcsc_pu for s in steps], "x:", color="tab:red", label="max |V| without (pu)")
+    for i, bound in enumerate(VOLTAGE_BAND_PU):
+        ax.axhline(bound, color="grey", ls="--",
+                   label=f"band {VOLTAGE_BAND_PU[0]}-{VOLTAGE_BAND_PU[1]} pu" if i == 0 else None)
+    ax.set_ylabel("bus voltage |V| (pu)")
+    ax.set_xlabel("load (% of the case's P and Q)")
+    ax.set_title("voltage extremes")
+    ax.legend(loc="best", fontsize=7, ncol=2)
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+    devices = controller.get("devices") or [controller]
+    others = "" if len(devices) == 1 else (" (other devices held: " + ", ".join(
+        f"{d['from_bus']}-{d['to_bus']} at {d['alpha_deg']:.2f} deg" for d in devices[1:]) + ")")
+    fig.suptitle(f"{artifact.problem}: TCSC flow control over a +-10 % load ramp{others}", fontsize=9)
     return plotting.save(fig, plots_dir, artifact, "tcsc-ramp")

@@ -90,7 +90,8 @@ class NewtonResult:
 
 def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: np.ndarray,
                    pv: np.ndarray, pq: np.ndarray, *, tol_pu: float = 1e-8,
-                   max_iter: int = 30, keep_jacobian: bool = False) -> NewtonResult:
+                   max_iter: int = 30, keep_jacobian: bool = False,
+                   divergence_pu: float = np.inf) -> NewtonResult:
     """Newton's method on F(x) = [Re mis(pvpq); Im mis(pq)] (MATPOWER's newtonpf.m).
 
     Parameters
@@ -107,6 +108,9 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         Stop when max |F| <= tol_pu (checked before the first step too).
     max_iter : int
         Most Newton steps; a non-finite iterate stops at once.
+    divergence_pu : float
+        Stop (not converged, reason "diverged") as soon as max |F| exceeds this; the default
+        never stops early.
     keep_jacobian : bool
         Also factorise J at the converged voltage and return it in `NewtonResult.jacobian`.
         J at the last iterate (the one the final step was solved with) is one step away from
@@ -149,6 +153,9 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         norm = float(np.max(np.abs(f))) if f.size else 0.0
         if not np.isfinite(norm):
             break
+        if norm > divergence_pu:
+            return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
+                                reason=f"diverged: mismatch {norm:.3e} pu above {divergence_pu:g} pu")
     converged = bool(np.isfinite(norm) and norm <= tol_pu)
     jacobian = None
     if keep_jacobian and converged and f.size:
@@ -425,7 +432,7 @@ class LimitedNewton:
 
 def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol_pu: float = 1e-8,
                          max_iter: int = 30, enforce_q_limits: bool = True,
-                         keep_jacobian: bool = False) -> LimitedNewton:
+                         keep_jacobian: bool = False, divergence_pu: float = np.inf) -> LimitedNewton:
     """MATPOWER 8.1's runpf.m loop (docs/powerflow.md, section 5) from the start voltage `v0`.
 
     Solve; compute the generator outputs (pfsoln.m); with `enforce_q_limits`, hold every
@@ -441,8 +448,8 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
         The admittance to solve with (e.g. with a TCSC's reactance).
     v0 : ndarray
         Start voltages, voltage-controlled buses at their set-points (`initial_voltage`).
-    tol_pu, max_iter : float, int
-        Per Newton run.
+    tol_pu, max_iter, divergence_pu : float, int, float
+        Per Newton run (`newton_raphson`).
     enforce_q_limits : bool
         Without it: one Newton run and the generator outputs.
     keep_jacobian : bool
@@ -470,7 +477,8 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
     tol_q = Q_LIMIT_TOLERANCE_MVAR / grid.base_mva
     while True:
         sbus = make_sbus(grid, grid.gen_on, qg, grid.pd_pu, grid.qd_pu, pg)
-        newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter)
+        newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter,
+                                divergence_pu=divergence_pu)
         total_iterations += newton.iterations
         v = newton.v
         if not newton.converged:
@@ -539,7 +547,8 @@ def _assemble(grid, adm, v, pg, qg, converged, iterations, mismatch, start, limi
     )
 
 
-def recheck_mismatch_pu(grid: Grid, x_pu: np.ndarray, v: np.ndarray) -> float:
+def recheck_mismatch_pu(grid: Grid, x_pu: np.ndarray, v: np.ndarray, *,
+                        limited_gens: np.ndarray | None = None, qg_pu: np.ndarray | None = None) -> float:
     """The largest power-flow residual of `v`, recomputed in numpy from a freshly built Y_bus.
 
     Parameters
@@ -549,6 +558,10 @@ def recheck_mismatch_pu(grid: Grid, x_pu: np.ndarray, v: np.ndarray) -> float:
         The branch reactances the solution was found with.
     v : ndarray
         Complex bus voltages, pu.
+    limited_gens, qg_pu : ndarray, optional
+        For a solution with generators held at their Q limits (`PowerFlowResult.q_limited_gens`,
+        `.qg_pu`): their buses are PQ with the generators' Q as given, and the residual is that of
+        this classification.
 
     Returns
     -------
@@ -556,6 +569,12 @@ def recheck_mismatch_pu(grid: Grid, x_pu: np.ndarray, v: np.ndarray) -> float:
         max over |Re(V conj(Y V) - S)| at PV/PQ buses and |Im(...)| at PQ buses, pu.
     """
     ybus = build_admittance(grid, x_pu).ybus
-    mismatch = v * np.conj(ybus @ v) - make_sbus(grid)
-    pvpq = np.r_[grid.pv, grid.pq].astype(np.int64)
-    return float(max(np.max(np.abs(mismatch.real[pvpq])), np.max(np.abs(mismatch.imag[grid.pq]))))
+    pv, pq, sbus = grid.pv, grid.pq, make_sbus(grid)
+    if limited_gens is not None and len(limited_gens):
+        bus_type = grid.bus_type.copy()
+        bus_type[grid.gen_bus[np.asarray(limited_gens, dtype=np.int64)]] = PQ
+        _, pv, pq = bus_types(bus_type, grid.gen_bus, grid.gen_on)
+        sbus = make_sbus(grid, qg_pu=qg_pu)
+    mismatch = v * np.conj(ybus @ v) - sbus
+    pvpq = np.r_[pv, pq].astype(np.int64)
+    return float(max(np.max(np.abs(mismatch.real[pvpq])), np.max(np.abs(mismatch.imag[pq]))))

@@ -31,13 +31,16 @@ from synth.grid.powerflow import make_sbus, recheck_mismatch_pu, solve_power_flo
 from synth.grid.sensitivity import loss_sensitivity
 from synth.kinds import Kind, Synthesis
 from synth.proof import Proof, at_most
-from synth.spec import check_fields, choice, number
-from synth.tcsc.device import (ALPHA_BLOCKED_DEG, ALPHA_FULL_CONDUCTION_DEG, TcscZone, resonance_angles_deg,
-                               standard_resonance_angles_deg, tcsc_reactance_pu)
+from synth.spec import added_field, check_fields, choice, number
+from synth.tcsc.device import (ALPHA_BLOCKED_DEG, ALPHA_FULL_CONDUCTION_DEG, RESONANCE_TOLERANCE_DEG, TcscZone,
+                               resonance_angles_deg, standard_resonance_angles_deg, tcsc_reactance_pu)
 from synth.tcsc.multi import place_devices
 from synth.tcsc.placement import (MISMATCH_BOUND_PU, NR_MAX_ITER, NR_TOL_PU, PlacementContext, insert_fixed,
                                   place_all, predicted_loss_change_admittance_mw, predicted_loss_change_mw,
-                                  ranking_agreement)
+                                  ranking_agreement, solve_compensated)
+from synth.tcsc.screening import FLOOR_MW as SCREENING_FLOOR_MW
+from synth.tcsc.screening import KAPPA as SCREENING_KAPPA
+from synth.tcsc.screening import place_screened
 
 SOLVER_NAME = "newton-raphson+brentq"
 RANKING_LENGTH = 10
@@ -66,13 +69,22 @@ class TcscPlacementSpec:
     place_in_zones: tuple[str, ...]
     candidates: str | tuple[tuple[int, int], ...]
     devices: int
+    # added later, outside the digest while at their defaults (synth.spec.added_field):
+    q_limits: bool = added_field(False)       # PV -> PQ switching in every power flow of the placement
+    screening: str = added_field("auto")      # "auto", "exhaustive" or "screened" (section 6)
 
     def zone(self, name: str) -> TcscZone:
         return next(z for z in self.zones if z.name == name)
 
 
 _REQUIRED = {"kind", "case", "x_l_pu", "x_c_pu", "zones", "place_in_zones"}
-_OPTIONAL = {"s_base_mva", "insertions", "candidates", "devices", "case_sha256"}
+_OPTIONAL = {"s_base_mva", "insertions", "candidates", "devices", "case_sha256", "q_limits", "screening"}
+SCREENING_CHOICES = ("auto", "exhaustive", "screened")
+# "auto" screens when the placement has more (branch, zone) NLPs than this: the catalog problem
+# on case57 (126) and the same spec on case118 (350) stay exhaustive.
+AUTO_SCREENING_PAIRS = 400
+# the screened placement guarantees this many of the best branches per zone (the ranking's head)
+SCREENING_KEEP = 1
 
 
 def check_no_local_files(raw: Mapping) -> None:
@@ -95,7 +107,9 @@ def parse_spec(raw: Mapping) -> TcscPlacementSpec:
     ----------
     raw : Mapping
         Fields ``kind``, ``case``, ``x_l_pu``, ``x_c_pu``, ``zones``, ``place_in_zones``, and
-        optionally ``s_base_mva``, ``insertions``, ``candidates``, ``devices``, ``case_sha256``.
+        optionally ``s_base_mva``, ``insertions``, ``candidates``, ``devices``, ``case_sha256``,
+        ``q_limits`` (bool: generator reactive limits in every power flow of the placement) and
+        ``screening`` ("auto", "exhaustive", "screened": section 6).
 
     Returns
     -------
@@ -106,7 +120,8 @@ def parse_spec(raw: Mapping) -> TcscPlacementSpec:
     SpecError
         Naming the field: unknown or missing fields, a case that cannot be read or whose
         content changed (``case_sha256``), numbers out of range, a zone containing a resonance
-        of eq. 5, a branch the case does not have, more devices than candidates.
+        of eq. 5 or ending within `RESONANCE_TOLERANCE_DEG` of one, a branch the case does not
+        have, more devices than candidates.
     """
     check_fields(raw, "", _REQUIRED, _OPTIONAL)
     if raw["kind"] != KIND.name:
@@ -144,6 +159,10 @@ def parse_spec(raw: Mapping) -> TcscPlacementSpec:
         if distance <= 0:
             raise SpecError(where, f"[{low}, {high}] deg contains the resonance of eq. 5 at "
                                    f"{resonance_angles_deg(x_l, x_c)[0]:.4f} deg (X_TCSC infinite)")
+        if distance < RESONANCE_TOLERANCE_DEG:
+            raise SpecError(where, f"[{low}, {high}] deg ends {distance:.4g} deg from the resonance of eq. 5 "
+                                   f"at {resonance_angles_deg(x_l, x_c)[0]:.4f} deg; keep at least "
+                                   f"{RESONANCE_TOLERANCE_DEG:g} deg away")
         zones.append(zone)
     names = [z.name for z in zones]
 
@@ -190,8 +209,12 @@ def parse_spec(raw: Mapping) -> TcscPlacementSpec:
     else:
         raise SpecError("candidates", "expected 'lines', 'all' or a non-empty list of [from_bus, to_bus]")
     devices = number(raw.get("devices", 1), "devices", low=1, high=MAX_DEVICES, integer=True)
+    q_limits = raw.get("q_limits", False)
+    if not isinstance(q_limits, bool):
+        raise SpecError("q_limits", f"expected true or false, got {q_limits!r}")
+    screening = choice(raw.get("screening", "auto"), "screening", SCREENING_CHOICES)
     spec = TcscPlacementSpec(raw["case"], case_sha256, s_base, x_l, x_c, tuple(zones), tuple(insertions),
-                             place, candidates, devices)
+                             place, candidates, devices, q_limits, screening)
     if devices > len(candidate_branches(grid, spec)):
         raise SpecError("devices", f"{devices} devices but only {len(candidate_branches(grid, spec))} candidate branches")
     return spec
@@ -207,39 +230,83 @@ def candidate_branches(grid: Grid, spec: TcscPlacementSpec) -> list[int]:
     return [grid.find_branch(f, t) for f, t in spec.candidates]
 
 
-def _progress_bar(options, total: int):
-    """options.report for the CLI and the service, plus a tqdm bar when stderr is a terminal."""
-    bar = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(total=total, desc="TCSC placement", unit="NLP", leave=False)
+class _Progress:
+    """options.report for the CLI and the service, throttled to one report per tenth of a stage
+    (and its end), plus a tqdm bar on stderr when it is a terminal. Every report carries the
+    stage's known total."""
 
-    def progress(done: int, total_: int) -> None:
-        options.report("placement", done, total_)
-        if bar is not None:
-            bar.n = done
-            bar.refresh()
+    def __init__(self, options: SolveOptions):
+        self.options = options
+        self.bar = None
+        self.stage = None
+        self.last_tenth = -1
 
-    return progress, bar
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        if stage != self.stage:
+            self.close()
+            self.stage, self.last_tenth = stage, -1
+            if sys.stderr.isatty():
+                from tqdm import tqdm
+                self.bar = tqdm(total=total, desc=f"TCSC {stage}", leave=False)
+        if self.bar is not None:
+            self.bar.total = total
+            self.bar.n = done
+            self.bar.refresh()
+        tenth = (10 * done) // max(total, 1)
+        if tenth > self.last_tenth or done >= total:
+            if done >= total and self.last_tenth == 10:
+                return
+            self.last_tenth = 10 if done >= total else tenth
+            self.options.report(stage, done, total)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _screens(spec: TcscPlacementSpec, pairs: int) -> bool:
+    return spec.screening == "screened" or (spec.screening == "auto" and pairs > AUTO_SCREENING_PAIRS)
+
+
+def _with_devices(grid: Grid, branches, x_tcsc_pu) -> np.ndarray:
+    x = grid.x_pu.copy()
+    for k, xk in zip(branches, x_tcsc_pu):
+        x[int(k)] += float(xk)
+    return x
+
+
+def _resolved(grid: Grid, spec: TcscPlacementSpec, x_pu: np.ndarray):
+    """The power flow with the devices' reactances from the case's own start, and its residual
+    recomputed in numpy from a fresh Y_bus (for the classification it ended with)."""
+    result = solve_power_flow(grid, x_pu=x_pu, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER,
+                              enforce_q_limits=spec.q_limits, raise_on_failure=False)
+    if not result.converged:
+        return result, math.inf
+    return result, recheck_mismatch_pu(grid, x_pu, result.v, limited_gens=result.q_limited_gens,
+                                       qg_pu=result.qg_pu)
 
 
 def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
-    """Base case, adjoint sensitivity, every (branch, zone) NLP, the paper's insertions, the
-    optional multi-device placement, and the re-solve of the best placement.
+    """Base case, adjoint sensitivity, every (branch, zone) NLP (or the screened placement of
+    section 6), the paper's insertions, the optional multi-device placement, and the re-solve of
+    the certified devices.
 
     Parameters
     ----------
     spec : TcscPlacementSpec
     options : SolveOptions
-        Backend "scipy" (or None); ``jobs`` worker processes for the NLPs; ``report`` for
-        progress.
+        Backend "scipy" (or None); ``jobs`` worker processes for the exhaustive NLPs; ``report``
+        for progress.
 
     Returns
     -------
     Synthesis
-        controller {from_bus, to_bus, alpha_deg, zone, x_tcsc_pu, branch_index,
-        p_setpoint_mw}; certificate with the base case, ranking, best per zone, insertions,
-        sensitivity agreement, zones, and the multi-device placement when asked.
+        controller {from_bus, to_bus, alpha_deg, zone, x_tcsc_pu, branch_index, p_setpoint_mw}
+        of the first device and ``devices`` (every device's such record: one, or `spec.devices`);
+        certificate with the base case, ranking, best per zone, insertions, sensitivity
+        agreement, zones, the screening report when screened, the multi-device placement when
+        asked; ``losses_mw`` is that of all the controller's devices together.
     """
     if options.backend not in (None, "scipy"):
         raise SpecError("backend", f"kind {KIND.name} supports backends scipy; got {options.backend!r}")
@@ -247,27 +314,44 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
         raise SpecError("solver", f"kind {KIND.name} uses {SOLVER_NAME}; got {options.solver!r}")
     start = time.perf_counter()
     grid = load_grid(spec.case, spec.case_sha256)
-    base = solve_power_flow(grid, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER)
+    base = solve_power_flow(grid, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, enforce_q_limits=spec.q_limits)
     # the paper's setting: Newton from a flat start until the mismatch is below 1e-4
     base_paper_tol = solve_power_flow(grid, tol_pu=1e-4, max_iter=NR_MAX_ITER, vm0_pu=np.ones(grid.n_bus),
                                       va0_rad=np.zeros(grid.n_bus))
     base_adm = build_admittance(grid)
-    sensitivity = loss_sensitivity(grid, base_adm, base.v)
-    context = PlacementContext(grid, base.v, make_sbus(grid), grid.x_pu.copy(), spec.x_l_pu, spec.x_c_pu)
+    context = PlacementContext(grid, base.v, make_sbus(grid), grid.x_pu.copy(), spec.x_l_pu, spec.x_c_pu,
+                               spec.q_limits)
+    if spec.q_limits:
+        flow = solve_compensated(context, base_adm, base.v)
+        sensitivity = loss_sensitivity(grid, base_adm, flow.v, flow.jacobian, positions=flow.positions)
+    else:
+        flow = None
+        sensitivity = loss_sensitivity(grid, base_adm, base.v)
 
     candidates = candidate_branches(grid, spec)
     tasks = [(k, spec.zone(name)) for name in spec.place_in_zones for k in candidates]
-    progress, bar = _progress_bar(options, len(tasks))
+    progress = _Progress(options)
     placement_start = time.perf_counter()
+    screening_report = None
     try:
-        # The process count is an execution option (SolveOptions.jobs), not part of the problem.
-        results = place_all(context, tasks, jobs=min(max(1, options.jobs), MAX_JOBS), progress=progress)
+        if _screens(spec, len(tasks)):
+            results, reports, timings = place_screened(
+                context, candidates, [spec.zone(name) for name in spec.place_in_zones], keep=SCREENING_KEEP,
+                progress=progress)
+            screening_report = {"zones": [r.to_dict() for r in reports], **timings, "keep": SCREENING_KEEP,
+                                "kappa": SCREENING_KAPPA, "floor_mw": SCREENING_FLOOR_MW,
+                                "exact_nlps": sum(r.exact for r in reports),
+                                "screened_out": sum(r.screened_out for r in reports)}
+        else:
+            # The process count is an execution option (SolveOptions.jobs), not part of the problem.
+            results = place_all(context, tasks, jobs=min(max(1, options.jobs), MAX_JOBS),
+                                progress=lambda done, total: progress("placement", done, total))
     finally:
-        if bar is not None:
-            bar.close()
+        progress.close()
     placement_s = time.perf_counter() - placement_start
 
     ranking, best_per_zone, agreement = [], {}, {}
+    positions = flow.positions if flow is not None else None
     for name in spec.place_in_zones:
         in_zone = [r for r in results if r.zone == name and r.solved]
         in_zone.sort(key=lambda r: r.losses_mw)
@@ -279,7 +363,8 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
             by_reactance = predicted_loss_change_mw(sensitivity, branches, spec.zone(name),
                                                     spec.x_l_pu, spec.x_c_pu)
             by_admittance = predicted_loss_change_admittance_mw(grid, base_adm, sensitivity, branches,
-                                                                spec.zone(name), spec.x_l_pu, spec.x_c_pu)
+                                                                spec.zone(name), spec.x_l_pu, spec.x_c_pu,
+                                                                positions=positions)
             agreement[name] = {"reactance": ranking_agreement(by_reactance, actual, RANKING_LENGTH),
                                "admittance": ranking_agreement(by_admittance, actual, RANKING_LENGTH)}
     unsolved = [r for r in results if not r.solved]
@@ -290,20 +375,28 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
     # only in other zones gets its first placed zone
     controller_zone = "capacitive" if "capacitive" in spec.place_in_zones else spec.place_in_zones[0]
     if spec.devices > 1 and controller_zone in best_per_zone:
-        multi = place_devices(context, candidates, spec.zone(controller_zone), spec.devices, results)
+        # at grid scale the greedy's candidates are the branches the screening solved exactly
+        shortlist = candidates if screening_report is None else sorted(
+            {r.branch for r in results if r.zone == controller_zone and r.solved})
+        multi = place_devices(context, shortlist, spec.zone(controller_zone), spec.devices, results)
 
-    # the re-check: the best placement solved again from the case's own start point by the
-    # plain power flow, and its residual recomputed in numpy from a fresh Y_bus
+    # the certified devices: the multi-device placement, or the best single placement of the
+    # controller's zone
     best = best_per_zone.get(controller_zone)
-    if best is not None:
-        x_best = grid.x_pu.copy()
-        x_best[best.branch] += best.x_tcsc_pu
-        check = solve_power_flow(grid, x_pu=x_best, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER,
-                                    raise_on_failure=False)
-        mismatch = recheck_mismatch_pu(grid, x_best, check.v) if check.converged else math.inf
+    if multi is not None:
+        placed = [(k, f, t, a, x) for k, f, t, a, x in zip(multi.branches, multi.from_bus, multi.to_bus,
+                                                           multi.alpha_deg, multi.x_tcsc_pu)]
+    elif best is not None:
+        placed = [(best.branch, best.from_bus, best.to_bus, best.alpha_deg, best.x_tcsc_pu)]
+    else:
+        placed = []
+    # the re-check: the devices solved again from the case's own start point by the plain power
+    # flow, and its residual recomputed in numpy from a fresh Y_bus
+    if placed:
+        check_flow, mismatch = _resolved(grid, spec, _with_devices(grid, [p[0] for p in placed], [p[4] for p in placed]))
         solver_status = OPTIMAL if len(best_per_zone) == len(spec.place_in_zones) else ERROR
     else:
-        check, mismatch, solver_status = None, math.inf, ERROR
+        check_flow, mismatch, solver_status = None, math.inf, ERROR
 
     zones_report = []
     for z in spec.zones:
@@ -330,18 +423,27 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
                      for r in unsolved],
         "candidates": len(candidates), "placements_solved": len(results) - len(unsolved),
         "placement_s": placement_s,
+        "placement_method": "exhaustive" if screening_report is None else "screened",
     }
-    if best is not None:
-        p_from = check.branch_pf_mw[best.branch] if check.converged else math.nan
-        controller = {"from_bus": best.from_bus, "to_bus": best.to_bus, "alpha_deg": best.alpha_deg,
-                      "zone": best.zone, "x_tcsc_pu": best.x_tcsc_pu, "branch_index": best.branch,
-                      "p_setpoint_mw": float(p_from)}
+    if spec.q_limits:
+        certificate["q_limits"] = True
+        certificate["base_q_limited_generators"] = [int(g) for g in base.q_limited_gens]
+    if screening_report is not None:
+        certificate["screening"] = screening_report
+    if placed:
+        ok = check_flow.converged
+        devices = [{"from_bus": f, "to_bus": t, "alpha_deg": a, "zone": controller_zone, "x_tcsc_pu": x,
+                    "branch_index": k, "p_setpoint_mw": float(check_flow.branch_pf_mw[k]) if ok else math.nan}
+                   for k, f, t, a, x in placed]
+        controller = {**devices[0], "devices": devices}
         certificate.update({
-            "losses_mw": check.losses_mw, "losses_mvar": check.losses_mvar,
-            "loss_reduction_mw": base.losses_mw - check.losses_mw,
-            "loss_reduction_pct": 100.0 * (base.losses_mw - check.losses_mw) / base.losses_mw,
-            "iterations": check.iterations, "max_mismatch_pu": mismatch,
+            "losses_mw": check_flow.losses_mw, "losses_mvar": check_flow.losses_mvar,
+            "loss_reduction_mw": base.losses_mw - check_flow.losses_mw,
+            "loss_reduction_pct": 100.0 * (base.losses_mw - check_flow.losses_mw) / base.losses_mw,
+            "iterations": check_flow.iterations, "max_mismatch_pu": mismatch,
         })
+        if spec.q_limits:
+            certificate["q_limited_generators"] = [int(g) for g in check_flow.q_limited_gens]
     else:
         certificate.update({"losses_mw": math.nan, "losses_mvar": math.nan, "iterations": 0,
                             "max_mismatch_pu": math.inf})
@@ -349,19 +451,34 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
         certificate["multi_device"] = multi.to_dict()
     total_iterations = sum(r.iterations for r in results)
     raw = (f"{len(results) - len(unsolved)}/{len(results)} placements solved"
-           + (f"; {len(unsolved)} without a power-flow solution" if unsolved else ""))
+           + (f"; {len(unsolved)} without a power-flow solution" if unsolved else "")
+           + (f"; {screening_report['screened_out']} (branch, zone) pairs screened out"
+              if screening_report is not None else ""))
     report = SolverReport("scipy", SOLVER_NAME, time.perf_counter() - start, total_iterations, raw,
                           solver_status)
     return Synthesis(status=solver_status, controller=controller, certificate=certificate, solver=report)
 
 
-def check(spec: TcscPlacementSpec, controller: Mapping, certificate: Mapping) -> Proof:
-    """The certified placement re-solved from the published numbers.
+def _devices(controller: Mapping) -> list[Mapping]:
+    """The controller's devices: its `devices` list, or (an artifact from before that list) the
+    controller itself as the one device."""
+    devices = controller.get("devices")
+    if devices is None:
+        return [controller]
+    if not isinstance(devices, list) or not devices:
+        raise SpecError("controller.devices", "expected a non-empty list of devices")
+    return devices
 
-    The device's reactance X(alpha) on its branch, the plain Newton-Raphson power flow from the
-    case's own start, its residual recomputed in numpy from a fresh Y_bus, and the losses it
-    gives equal to the certified ones; plus the residuals the placement reported for its
-    ranking and for the paper's insertions.
+
+def check(spec: TcscPlacementSpec, controller: Mapping, certificate: Mapping) -> Proof:
+    """The certified devices re-solved from the published numbers.
+
+    Every device's reactance X(alpha) on its branch, inside its zone, the branches distinct; the
+    power flow with all of them from the case's own start (with the generators' Q limits when
+    the spec asks), its residual recomputed in numpy from a fresh Y_bus, and the losses it gives
+    equal to the certified ones and to the placement's own (the single NLP, or the joint
+    multi-device optimum); plus the residuals the placement reported for its ranking and for
+    the paper's insertions.
 
     Returns
     -------
@@ -371,35 +488,50 @@ def check(spec: TcscPlacementSpec, controller: Mapping, certificate: Mapping) ->
     Raises
     ------
     SpecError
-        ``controller.branch_index`` or ``controller.zone`` not of this spec.
+        ``controller.branch_index`` or ``controller.zone`` (of any device) not of this spec.
     """
     grid = load_grid(spec.case, spec.case_sha256)
-    k = int(controller["branch_index"])
-    if not 0 <= k < grid.n_branch:
-        raise SpecError("controller.branch_index", f"must be a branch of {spec.case} (0..{grid.n_branch - 1})")
-    zone = spec.zone(controller["zone"]) if controller["zone"] in [z.name for z in spec.zones] else None
-    if zone is None:
-        raise SpecError("controller.zone", f"not a zone of the spec: {controller['zone']!r}")
-    alpha = float(controller["alpha_deg"])
-    x_tcsc = float(controller["x_tcsc_pu"])
-    x_of_alpha = float(tcsc_reactance_pu(alpha, spec.x_l_pu, spec.x_c_pu))
-    x_pu = grid.x_pu.copy()
-    x_pu[k] += x_tcsc
-    solution = solve_power_flow(grid, x_pu=x_pu, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, raise_on_failure=False)
-    mismatch = recheck_mismatch_pu(grid, x_pu, solution.v) if solution.converged else math.inf
+    devices = _devices(controller)
+    margins, branches, reactances = [], [], []
+    for i, device in enumerate(devices):
+        where = "controller" if len(devices) == 1 and "devices" not in controller else f"controller.devices[{i}]"
+        k = int(device["branch_index"])
+        if not 0 <= k < grid.n_branch:
+            raise SpecError(f"{where}.branch_index", f"must be a branch of {spec.case} (0..{grid.n_branch - 1})")
+        zone = spec.zone(device["zone"]) if device["zone"] in [z.name for z in spec.zones] else None
+        if zone is None:
+            raise SpecError(f"{where}.zone", f"not a zone of the spec: {device['zone']!r}")
+        alpha = float(device["alpha_deg"])
+        x_tcsc = float(device["x_tcsc_pu"])
+        x_of_alpha = float(tcsc_reactance_pu(alpha, spec.x_l_pu, spec.x_c_pu))
+        label = "" if len(devices) == 1 else f" of device {i} ({device['from_bus']}-{device['to_bus']})"
+        margins += [
+            at_most(f"|X(alpha) - x_tcsc|{label} (pu)", abs(x_of_alpha - x_tcsc), 1e-9 * max(1.0, abs(x_tcsc))),
+            at_most(f"firing angle{label} at most the zone's maximum (deg)", alpha, zone.alpha_max_deg, slack=1e-9),
+            at_most(f"firing angle{label} at least the zone's minimum (deg)", zone.alpha_min_deg, alpha, slack=1e-9),
+        ]
+        branches.append(k)
+        reactances.append(x_tcsc)
+    margins.append(at_most("devices on the same branch", len(branches) - len(set(branches)), 0, slack=0.5))
+    # the controller's own fields are its first device's (what a reader of one device uses)
+    differing = sum(controller.get(name) != value for name, value in devices[0].items())
+    margins.append(at_most("controller fields differing from devices[0]", differing, 0, slack=0.5))
+    solution, mismatch = _resolved(grid, spec, _with_devices(grid, branches, reactances))
     losses = solution.losses_mw if solution.converged else math.nan
     reported = [r["max_mismatch_pu"] for r in certificate.get("ranking", [])]
     reported += [i["max_mismatch_pu"] if i.get("converged") else math.inf
                  for i in certificate.get("paper_insertions", [])]
-    placed = certificate["best_per_zone"][zone.name]
+    if len(devices) > 1:
+        placement_losses = float(certificate["multi_device"]["losses_mw"])
+        what = "the joint multi-device optimum"
+    else:
+        placement_losses = float(certificate["best_per_zone"][devices[0]["zone"]]["losses_mw"])
+        what = "the placement NLP"
     margins = [
         at_most("power-flow residual of the placement (pu)", mismatch, MISMATCH_BOUND_PU),
         at_most("|losses - certified losses| (MW)", abs(losses - float(certificate["losses_mw"])), 1e-6),
-        at_most("|losses of the placement NLP - re-solved losses| (MW)", abs(losses - float(placed["losses_mw"])), 1e-6),
-        at_most("|X(alpha) - x_tcsc| (pu)", abs(x_of_alpha - x_tcsc), 1e-9 * max(1.0, abs(x_tcsc))),
-        at_most("firing angle at most the zone's maximum (deg)", alpha, zone.alpha_max_deg, slack=1e-9),
-        at_most("firing angle at least the zone's minimum (deg)", zone.alpha_min_deg, alpha, slack=1e-9),
-    ]
+        at_most(f"|losses of {what} - re-solved losses| (MW)", abs(losses - placement_losses), 1e-6),
+    ] + margins
     if reported:
         margins.append(at_most("largest residual reported by the placement (pu)", max(reported), MISMATCH_BOUND_PU))
     return Proof.of(margins)

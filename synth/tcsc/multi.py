@@ -22,11 +22,10 @@ from scipy.optimize import minimize
 
 from synth.errors import SynthError
 from synth.grid.admittance import build_admittance
-from synth.grid.powerflow import newton_raphson
 from synth.grid.sensitivity import loss_sensitivity
 from synth.numerics import box_sqp
 from synth.tcsc.device import TcscZone, firing_angle_deg
-from synth.tcsc.placement import NR_MAX_ITER, NR_TOL_PU, BranchPlacement, PlacementContext, place_on_branch
+from synth.tcsc.placement import BranchPlacement, PlacementContext, place_on_branch, solve_compensated
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,12 +131,11 @@ def joint_optimum(context: PlacementContext, branches: list[int], zone: TcscZone
         x[idx] += x_lo + width * u
         adm = build_admittance(grid, x)
         state["count"] += 1
-        newton = newton_raphson(adm.ybus, context.sbus, state["v"], grid.ref, grid.pv, grid.pq,
-                                tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, keep_jacobian=True)
+        newton = solve_compensated(context, adm, state["v"])
         if not newton.converged:
             raise SynthError("power flow does not converge during the joint re-optimisation")
         state["v"] = voltages[u.tobytes()] = newton.v
-        s = loss_sensitivity(grid, adm, newton.v, newton.jacobian)
+        s = loss_sensitivity(grid, adm, newton.v, newton.jacobian, positions=newton.positions)
         return s.losses_mw, s.dloss_dx_mw_per_pu[idx] * width
 
     def at(u, losses):

@@ -28,9 +28,9 @@ from scipy.stats import spearmanr
 from synth.errors import SynthError
 from synth.grid.admittance import Admittance, branch_flows, build_admittance, with_branch_reactance
 from synth.grid.network import Grid
-from synth.grid.powerflow import newton_raphson
+from synth.grid.powerflow import PowerFlowNotConverged, initial_voltage, newton_raphson, newton_with_q_limits
 from synth.grid.sensitivity import (LossSensitivity, loss_change_along_admittance_mw, loss_sensitivity,
-                                    series_losses_mw)
+                                    series_losses_mw, state_positions)
 from synth.tcsc.device import TcscZone, firing_angle_deg, tcsc_reactance_pu
 
 # Newton tolerance of every power flow the placement solves; the certificate demands 1e-8.
@@ -42,13 +42,57 @@ MISMATCH_BOUND_PU = 1e-8
 @dataclasses.dataclass(frozen=True)
 class PlacementContext:
     """What every branch's NLP needs, picklable for worker processes: the grid, the base-case
-    voltages (warm start), the specified injections and the TCSC's data."""
+    voltages (warm start), the specified injections and the TCSC's data; with `q_limits` every
+    power flow of the placement switches generators that leave [Qmin, Qmax] to PQ (MATPOWER's
+    runpf loop, `synth.grid.powerflow.newton_with_q_limits`), `sbus` is then unused."""
     grid: Grid
     v_base: np.ndarray
     sbus: np.ndarray
     x_base_pu: np.ndarray
     x_l_pu: float
     x_c_pu: float
+    q_limits: bool = False
+    # Newton stops as "diverged" above this mismatch (the screened placement sets it; the
+    # exhaustive one runs every power flow to NR_MAX_ITER, as it always did)
+    divergence_pu: float = math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class CompensatedFlow:
+    """One power flow of the placement: the solution, the factorised Jacobian there and the
+    Newton layout of the classification it ended with (after PV -> PQ switching)."""
+    v: np.ndarray
+    converged: bool
+    iterations: int
+    max_mismatch_pu: float
+    jacobian: object
+    positions: object = None      # StatePositions; None: the grid's own classification
+    sbus: np.ndarray | None = None   # the specified injections it satisfies (limited generators held)
+
+
+def solve_compensated(context: PlacementContext, adm: Admittance, v0: np.ndarray, *,
+                      keep_jacobian: bool = True) -> CompensatedFlow:
+    """The power flow of the grid with the admittance `adm` (devices in series), warm-started at
+    `v0`: plain Newton-Raphson, or with `context.q_limits` the Q-limit loop from the case's own
+    classification (voltage-controlled buses back at their set-points), so that every point of
+    the NLP is the power flow `solve_power_flow(..., enforce_q_limits=True)` would find."""
+    grid = context.grid
+    if not context.q_limits:
+        newton = newton_raphson(adm.ybus, context.sbus, v0, grid.ref, grid.pv, grid.pq,
+                                tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, keep_jacobian=keep_jacobian,
+                                divergence_pu=context.divergence_pu)
+        return CompensatedFlow(newton.v, newton.converged, newton.iterations, newton.max_mismatch_pu,
+                               newton.jacobian, None, context.sbus)
+    start = initial_voltage(grid, np.abs(v0), np.angle(v0), grid.pq)
+    try:
+        solved = newton_with_q_limits(grid, adm.ybus, start, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER,
+                                      enforce_q_limits=True, keep_jacobian=keep_jacobian,
+                                      divergence_pu=context.divergence_pu)
+    except PowerFlowNotConverged as exc:
+        return CompensatedFlow(v0, False, exc.iterations, exc.max_mismatch_pu, None)
+    newton = solved.newton
+    return CompensatedFlow(newton.v, newton.converged, solved.iterations, newton.max_mismatch_pu,
+                           newton.jacobian, state_positions(grid, solved.pv, solved.pq), solved.sbus)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,12 +149,11 @@ class _BranchObjective:
         if self.evaluations:
             v0 = min(self.evaluations, key=lambda e: abs(e.x_tcsc_pu - x_tcsc_pu)).v
         adm = with_branch_reactance(self.base_adm, c.grid, k, c.x_base_pu[k] + x_tcsc_pu)
-        newton = newton_raphson(adm.ybus, c.sbus, v0, c.grid.ref, c.grid.pv, c.grid.pq,
-                                tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, keep_jacobian=True)
+        newton = solve_compensated(c, adm, v0)
         if not newton.converged:
             raise SynthError(f"power flow does not converge with X_TCSC = {x_tcsc_pu:.6f} pu "
                              f"(mismatch {newton.max_mismatch_pu:.2e} pu after {newton.iterations} iterations)")
-        sensitivity = loss_sensitivity(c.grid, adm, newton.v, newton.jacobian)
+        sensitivity = loss_sensitivity(c.grid, adm, newton.v, newton.jacobian, positions=newton.positions)
         losses_mvar = series_losses_mw(c.grid, adm, newton.v)[1]
         evaluation = _Evaluation(x_tcsc_pu, sensitivity.losses_mw, losses_mvar,
                                  float(sensitivity.dloss_dx_mw_per_pu[k]), newton.v,
@@ -281,8 +324,7 @@ def insert_fixed(context: PlacementContext, k: int, zone_name: str, alpha_deg: f
     x_tcsc = tcsc_reactance_pu(alpha_deg, context.x_l_pu, context.x_c_pu)
     adm = with_branch_reactance(build_admittance(grid, context.x_base_pu), grid, k,
                                    context.x_base_pu[k] + x_tcsc)
-    newton = newton_raphson(adm.ybus, context.sbus, context.v_base, grid.ref, grid.pv, grid.pq,
-                            tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER)
+    newton = solve_compensated(context, adm, context.v_base, keep_jacobian=False)
     v = newton.v
     s_from, s_to, _ = branch_flows(adm, grid, v)
     losses_mw, losses_mvar = series_losses_mw(grid, adm, v)
@@ -326,18 +368,21 @@ def predicted_loss_change_mw(sensitivity: LossSensitivity, branches: np.ndarray,
 
 
 def predicted_loss_change_admittance_mw(grid: Grid, admittance: Admittance, sensitivity: LossSensitivity,
-                                        branches, zone: TcscZone, x_l_pu: float, x_c_pu: float) -> np.ndarray:
+                                        branches, zone: TcscZone, x_l_pu: float, x_c_pu: float, *,
+                                        positions=None) -> np.ndarray:
     """`predicted_loss_change_mw` linearised in the series admittance instead of the reactance.
 
     The better of the zone's two ends of `loss_change_along_admittance_mw`; still the one
-    adjoint solve of the base case. Same parameters, plus the grid and its base admittance.
+    adjoint solve of the base case. Same parameters, plus the grid and its base admittance (and
+    the Newton layout the sensitivity was computed for, after Q-limit switching).
     """
     idx = np.asarray(branches, dtype=np.int64)
     ends = []
     for x_end in zone.reactance_range_pu(x_l_pu, x_c_pu):
         added = np.zeros(grid.n_branch)
         added[idx] = x_end
-        ends.append(loss_change_along_admittance_mw(grid, admittance, sensitivity, added)[idx])
+        ends.append(loss_change_along_admittance_mw(grid, admittance, sensitivity, added,
+                                                    positions=positions)[idx])
     return np.minimum(ends[0], ends[1])
 
 

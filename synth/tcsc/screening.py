@@ -1,0 +1,606 @@
+"""Screening the placement at grid scale: every branch's losses predicted from the base case.
+
+docs/tcsc.md, section 6. A TCSC on branch k changes only that branch's series admittance,
+y_s -> y_s' = 1 / (r + j(x + X)), so the mismatch of the compensated grid is the base mismatch
+plus the four entries of the branch's 2x2 change at its buses f and t:
+
+    F_k(z) = F(z) + E Delta_k(z),   J_k(z0) = J0 + E D_k E^T,
+
+with E the selector of the (at most four) Newton rows and columns of f and t, Delta_k the
+complex powers of `pi_admittance(y_s' - y_s, 0, N)` and D_k their derivatives at z0 (the
+entries of `synth.grid.sensitivity.branch_flow_gradient`, for the change matrix). With the
+base Jacobian's inverse (dense, `jacobian_inverse`) and B_k = E^T J0^-1 E (a 4x4 block),
+
+1. one Newton step of the compensated power flow from the base solution, by the
+   Sherman-Morrison-Woodbury formula (no factorisation per branch):
+       dz = -J_k(z0)^-1 E rho_k = -J0^-1 E w,   w = (I + D_k B_k)^-1 rho_k,   rho_k = Delta_k(z0);
+2. the losses at z1 = z0 + dz corrected by the adjoint-weighted residual, which makes the
+   estimate of L_k(z*) second-order accurate in the remaining Newton step:
+       L_k(z*) ~ L_k(z1) - lambda_k' F_k(z1),   J_k(z0)' lambda_k = grad L_k(z0),
+       lambda_k = lambda0 + J0^-T E u,   u = h - (I + D_k' B_k')^-1 D_k' (lambda0_E + B_k' h),
+   where lambda0 is the base adjoint (`loss_sensitivity`) and h the gradient of the branch's
+   own loss change at f, t;
+3. dL/dX at the estimate: the adjoint formula of section 5 at z1 with lambda_k.
+
+Everything is vectorised over a batch of branches (one sparse product Y_bus V1 for all
+columns). `predict_zone` gives, per (branch, zone), the estimate at the zone's two ends and
+the minimum of the cubic Hermite interpolant through them (values and slopes), plus the
+residual max |F_k(z1)| that measures how far from converged the one-step point was. The
+placement (`synth.tcsc.placement.place_screened`) solves exact NLPs in the order of the
+predictions and stops when no unsolved branch's optimistic bound can beat the best found.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from synth.grid.admittance import Admittance, build_admittance
+from synth.grid.branch import pi_admittance, series_admittance
+from synth.grid.jacobian import factorise_jacobian
+from synth.grid.network import Grid
+from synth.grid.sensitivity import StatePositions, loss_sensitivity, state_positions
+from synth.tcsc.device import TcscZone
+
+# Columns of J0^-1 solved per batch, and branches predicted per batch (memory: n_state x 4 x
+# this many doubles for the Newton steps).
+INVERSE_BATCH = 64
+PREDICTION_BATCH = 128
+# Newton steps on the balance equations of the branch's two buses (`_local_newton`).
+LOCAL_ITERATIONS = 8
+
+
+@dataclasses.dataclass(frozen=True)
+class ScreeningBase:
+    """The base point every prediction starts from: the solved grid, its Jacobian's inverse
+    (dense, state rows x equation columns) and the base adjoint of the losses (pu)."""
+    grid: Grid
+    admittance: Admittance
+    v: np.ndarray
+    sbus: np.ndarray
+    positions: StatePositions
+    inverse: np.ndarray
+    adjoint: np.ndarray
+    losses_mw: float
+    factor: object = dataclasses.field(default=None, repr=False)    # the LU of J0 (JacobianFactor)
+
+
+def jacobian_inverse(factor, size: int, batch: int = INVERSE_BATCH) -> np.ndarray:
+    """J^-1 as a dense (size, size) array, by solves with the factorised J on identity blocks.
+
+    Parameters
+    ----------
+    factor : JacobianFactor
+    size : int
+        Order of J.
+    batch : int
+        Columns per solve.
+    """
+    inverse = np.empty((size, size))
+    for start in range(0, size, batch):
+        stop = min(size, start + batch)
+        block = np.zeros((size, stop - start))
+        block[np.arange(start, stop), np.arange(stop - start)] = 1.0
+        inverse[:, start:stop] = factor.solve(block)
+    return inverse
+
+
+def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: StatePositions,
+                   x_pu: np.ndarray) -> ScreeningBase:
+    """Factorise J0 at the base solution `v` (classification `positions`), invert it, and take
+    the base adjoint of the losses.
+
+    Parameters
+    ----------
+    grid : Grid
+    v : ndarray
+        The base power-flow solution, pu.
+    sbus : ndarray
+        Specified injections the solution satisfies, pu.
+    positions : StatePositions
+        The Newton layout of the classification `v` was solved with.
+    x_pu : ndarray
+        Branch reactances of the base (placed devices included).
+    """
+    admittance = build_admittance(grid, x_pu)
+    factor = factorise_jacobian(admittance.ybus, v, positions.pvpq, positions.pq)
+    sensitivity = loss_sensitivity(grid, admittance, v, factor, positions=positions)
+    inverse = jacobian_inverse(factor, positions.size)
+    return ScreeningBase(grid, admittance, np.asarray(v), sbus, positions, inverse,
+                         sensitivity.adjoint, sensitivity.losses_mw, factor)
+
+
+def _change_powers(change, v_f, v_t):
+    """(dS_f, dS_t) of a branch change matrix at the end voltages, and their derivatives with
+    respect to (theta_f, |V_f|, theta_t, |V_t|), each (m, 4) complex."""
+    i_f = change.ff * v_f + change.ft * v_t
+    i_t = change.tf * v_f + change.tt * v_t
+    ds_f, ds_t = v_f * np.conj(i_f), v_t * np.conj(i_t)
+    e_f, e_t = v_f / np.abs(v_f), v_t / np.abs(v_t)
+    d_f = np.stack([1j * ds_f - 1j * np.abs(v_f) ** 2 * np.conj(change.ff),
+                    e_f * np.conj(i_f) + np.abs(v_f) * np.conj(change.ff),
+                    -1j * v_f * np.conj(change.ft * v_t),
+                    v_f * np.conj(change.ft) * np.conj(e_t)], axis=1)
+    d_t = np.stack([-1j * v_t * np.conj(change.tf * v_f),
+                    v_t * np.conj(change.tf) * np.conj(e_f),
+                    1j * ds_t - 1j * np.abs(v_t) ** 2 * np.conj(change.tt),
+                    e_t * np.conj(i_t) + np.abs(v_t) * np.conj(change.tt)], axis=1)
+    return ds_f, ds_t, d_f, d_t
+
+
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """Estimated losses (MW) and the residual max |F_k(z)| (pu) left where the estimate was
+    taken, for each branch (rows) and added reactance (columns) of a batch."""
+    losses_mw: np.ndarray
+    residual_pu: np.ndarray
+
+
+def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
+            local_iterations: int = LOCAL_ITERATIONS, outer_iterations: int = 0) -> Prediction:
+    """The loss estimate of the module docstring for adding x_added_pu[i, j] in series with
+    branches[i], for every i and j at once.
+
+    Parameters
+    ----------
+    base : ScreeningBase
+    branches : ndarray of int, (m,)
+        0-based in-service branch indices.
+    x_added_pu : ndarray, (m, p)
+        The series reactances to try on each, pu.
+    local_iterations : int
+        Newton steps on the balance of f and t (`_local_newton`); 0 keeps the one-step point.
+    outer_iterations : int
+        Chord steps on the whole compensated power flow after the local solve, each one solve
+        with J0's LU and the Woodbury correction, z <- z - J_k(z0)^-1 F_k(z), followed by the
+        local solve again (module docstring, 2b).
+
+    Returns
+    -------
+    Prediction
+        Arrays of shape (m, p).
+    """
+    grid, adm, pos, inverse = base.grid, base.admittance, base.positions, base.inverse
+    ks = np.asarray(branches, dtype=np.int64)
+    x_added = np.asarray(x_added_pu, dtype=float)
+    m, p = x_added.shape
+    f, t = grid.from_bus[ks], grid.to_bus[ks]
+    rows = np.stack([pos.p_row[f], pos.q_row[f], pos.p_row[t], pos.q_row[t]], axis=1)   # (m, 4)
+    valid = rows >= 0
+    index = np.where(valid, rows, 0)
+    mask2 = valid[:, :, None] & valid[:, None, :]
+    block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
+    columns = inverse[:, index.reshape(-1)].reshape(pos.size, m, 4)                         # J0^-1 E
+    inverse_rows = inverse[index.reshape(-1), :].reshape(m, 4, pos.size)                    # E' J0^-1
+
+    # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]
+    owner = np.repeat(np.arange(m), p)
+    q_count = owner.size
+    fq, tq = f[owner], t[owner]
+    valid_q, index_q, block_q = valid[owner], index[owner], block[owner]
+    mask_q = valid_q[:, :, None] & valid_q[:, None, :]
+    y_new = series_admittance(grid.r_pu[ks][owner], adm.x_pu[ks][owner] + x_added.reshape(-1))
+    change = pi_admittance(y_new - adm.ys_pu[ks][owner], 0.0, adm.ratio[ks][owner])
+    v0 = base.v
+    ds_f, ds_t, d_f, d_t = _change_powers(change, v0[fq], v0[tq])
+    rho = np.where(valid_q, np.stack([ds_f.real, ds_f.imag, ds_t.real, ds_t.imag], axis=1), 0.0)
+    jac = np.where(mask_q, np.stack([d_f.real, d_f.imag, d_t.real, d_t.imag], axis=1), 0.0)
+    eye = np.eye(4)[None, :, :]
+    system = eye + jac @ block_q
+    w = np.linalg.solve(system, rho[:, :, None])[:, :, 0]                                    # one step
+    n_pvpq = pos.pvpq.size
+    cols = np.arange(q_count)
+    offset = np.zeros((pos.size, q_count))          # z = z0 + offset - J0^-1 E w
+    for outer in range(outer_iterations + 1):
+        if local_iterations > 0:
+            w = _local_newton(base, fq, tq, change, index_q, valid_q, block_q, w, local_iterations,
+                              offset=offset if outer else None)
+        # the whole state, every pair a column
+        dz = offset - np.einsum("nma,mpa->nmp", columns, w.reshape(m, p, 4)).reshape(pos.size, q_count)
+        va = np.repeat(np.angle(v0)[:, None], q_count, axis=1)
+        vm = np.repeat(np.abs(v0)[:, None], q_count, axis=1)
+        va[pos.pvpq] += dz[:n_pvpq]
+        vm[pos.pq] += dz[n_pvpq:]
+        v1 = vm * np.exp(1j * va)
+        v1_f, v1_t = v1[fq, cols], v1[tq, cols]
+        current = adm.ybus @ v1
+        current[fq, cols] += change.ff * v1_f + change.ft * v1_t
+        current[tq, cols] += change.tf * v1_f + change.tt * v1_t
+        s1 = v1 * np.conj(current)
+        mismatch = s1 - base.sbus[:, None]
+        f1 = np.concatenate((mismatch.real[pos.pvpq], mismatch.imag[pos.pq]), axis=0)      # (n_state, q)
+        if outer == outer_iterations:
+            break
+        # chord step on the whole system: J_k(z0)^-1 f1 by Woodbury around J0's LU
+        finite = np.all(np.isfinite(f1), axis=0)
+        solved = base.factor.solve(np.where(finite, f1, 0.0))
+        local = np.where(valid_q, solved[index_q, cols[:, None]], 0.0)
+        corrected = np.linalg.solve(system, np.einsum("qab,qb->qa", jac, local)[:, :, None])[:, :, 0]
+        delta = solved - np.einsum("nma,mpa->nmp", columns, corrected.reshape(m, p, 4)).reshape(pos.size, q_count)
+        offset = offset - np.where(finite, delta, 0.0)
+    # series losses = net injection minus shunt conductance (the charging is lossless)
+    losses_1 = s1.real.sum(axis=0) - (grid.gs_pu[:, None] * np.abs(v1) ** 2).sum(axis=0)
+
+    # the compensated adjoint at z0: lambda_k = lambda0 + J0^-T E u
+    lam0 = base.adjoint
+    h = np.where(valid_q, (d_f + d_t).real, 0.0)
+    lam_e = np.where(valid_q, lam0[index_q], 0.0)
+    block_t = np.transpose(block_q, (0, 2, 1))
+    jac_t = np.transpose(jac, (0, 2, 1))
+    rhs = np.einsum("qab,qb->qa", jac_t, lam_e + np.einsum("qab,qb->qa", block_t, h))
+    u = h - np.linalg.solve(eye + jac_t @ block_t, rhs[:, :, None])[:, :, 0]
+    u = np.where(valid_q, u, 0.0)
+    rows_f1 = np.einsum("man,nmp->mpa", inverse_rows, f1.reshape(pos.size, m, p)).reshape(q_count, 4)
+    correction = lam0 @ f1 + np.sum(u * rows_f1, axis=1)
+    estimate = (losses_1 - correction) * grid.base_mva
+    residual = np.max(np.abs(f1), axis=0)
+    bad = ~np.isfinite(estimate) | ~np.isfinite(residual)
+    estimate[bad], residual[bad] = -np.inf, np.inf        # no estimate: must be solved exactly
+    return Prediction(estimate.reshape(m, p), residual.reshape(m, p))
+
+
+def _neighbourhood(ybus, buses: np.ndarray):
+    """Padded CSR rows of Y_bus for `buses`: (neighbour bus, Y entry), each (m, K); padding
+    repeats the bus itself with Y = 0."""
+    start, stop = ybus.indptr[buses], ybus.indptr[buses + 1]
+    width = int(np.max(stop - start))
+    offset = np.arange(width)[None, :]
+    inside = offset < (stop - start)[:, None]
+    where = np.where(inside, start[:, None] + offset, 0)
+    neighbours = np.where(inside, ybus.indices[where], buses[:, None])
+    values = np.where(inside, ybus.data[where], 0.0)
+    return neighbours, values
+
+
+def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max_iter: int,
+                  tol_pu: float = 1e-11, offset: np.ndarray | None = None) -> np.ndarray:
+    """Solve the four balance equations of buses f and t exactly in the compensating
+    injections w, the rest of the grid answering linearly (z = z0 - J0^-1 E w).
+
+    G(w) = F_k(z0 - J0^-1 E w) at the rows of f and t needs the voltages of f, t and their
+    neighbours only: O(degree) per evaluation. Newton's method on G with a forward-difference
+    4x4 Jacobian, from the one-step w; columns that do not reach `tol_pu` keep their last w (their
+    residual then shows in the prediction's `residual_pu`). With `offset` (n_state, m) the state
+    is z0 + offset - J0^-1 E w (after chord steps of `predict`).
+    """
+    grid, pos, inverse, v0 = base.grid, base.positions, base.inverse, base.v
+    ybus = base.admittance.ybus
+    m = f.size
+    va0, vm0 = np.angle(v0), np.abs(v0)
+    pair = np.arange(m)
+
+    def shifted(rows_now, base_values, buses):
+        """The base angle or magnitude at `buses` plus the offset at their state rows."""
+        if offset is None:
+            return base_values[buses]
+        column = pair.reshape((-1,) + (1,) * (buses.ndim - 1))
+        return base_values[buses] + np.where(rows_now >= 0, offset[np.maximum(rows_now, 0), column], 0.0)
+
+    sides = []
+    for bus in (f, t):
+        neighbours, values = _neighbourhood(ybus, bus)
+        rows_theta, rows_vm = pos.p_row[neighbours], pos.q_row[neighbours]
+        # rows of J0^-1 at the neighbours' angles and magnitudes, columns at f's and t's rows
+        c_theta = np.where((rows_theta >= 0)[:, :, None] & valid[:, None, :],
+                           inverse[np.maximum(rows_theta, 0)[:, :, None], index[:, None, :]], 0.0)
+        c_vm = np.where((rows_vm >= 0)[:, :, None] & valid[:, None, :],
+                        inverse[np.maximum(rows_vm, 0)[:, :, None], index[:, None, :]], 0.0)
+        sides.append((neighbours, values, c_theta, c_vm, shifted(rows_theta, va0, neighbours),
+                      shifted(rows_vm, vm0, neighbours)))
+    own = [(shifted(pos.p_row[bus], va0, bus), shifted(pos.q_row[bus], vm0, bus)) for bus in (f, t)]
+    sbus = base.sbus
+
+    def residual(w_now):
+        # the state of f and t themselves: z_I = z0_I - B w
+        dz_own = -np.einsum("mab,mb->ma", block, w_now)
+        v_f = (own[0][1] + dz_own[:, 1]) * np.exp(1j * (own[0][0] + dz_own[:, 0]))
+        v_t = (own[1][1] + dz_own[:, 3]) * np.exp(1j * (own[1][0] + dz_own[:, 2]))
+        out = []
+        for (neighbours, values, c_theta, c_vm, theta0, magnitude0), v_own, bus, extra in (
+                (sides[0], v_f, f, (change.ff, change.ft)), (sides[1], v_t, t, (change.tf, change.tt))):
+            theta = theta0 - np.einsum("mka,ma->mk", c_theta, w_now)
+            magnitude = magnitude0 - np.einsum("mka,ma->mk", c_vm, w_now)
+            current = np.sum(values * magnitude * np.exp(1j * theta), axis=1)
+            current += extra[0] * v_f + extra[1] * v_t
+            s_bus = v_own * np.conj(current) - sbus[bus]
+            out += [s_bus.real, s_bus.imag]
+        return np.where(valid, np.stack(out, axis=1), 0.0)
+
+    g = residual(w)
+    active = np.max(np.abs(g), axis=1) > tol_pu
+    eye = np.eye(4)
+    for _ in range(max_iter):
+        if not np.any(active):
+            break
+        step = 1e-7 * np.maximum(1.0, np.max(np.abs(w), axis=1))
+        jac = np.empty((m, 4, 4))
+        for a in range(4):
+            trial = w.copy()
+            trial[:, a] += step
+            jac[:, :, a] = (residual(trial) - g) / step[:, None]
+        jac = np.where(valid[:, :, None] & valid[:, None, :], jac, eye[None, :, :])
+        try:
+            dw = np.linalg.solve(jac, g[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            dw = np.zeros_like(w)
+            for i in range(m):
+                try:
+                    dw[i] = np.linalg.solve(jac[i], g[i])
+                except np.linalg.LinAlgError:
+                    dw[i] = 0.0
+        w_new = np.where(active[:, None], w - dw, w)
+        g_new = residual(w_new)
+        finite = np.all(np.isfinite(g_new), axis=1)
+        w = np.where(finite[:, None], w_new, w)
+        g = np.where(finite[:, None], g_new, g)
+        active &= finite & (np.max(np.abs(g), axis=1) > tol_pu)
+    return w
+
+
+@dataclasses.dataclass(frozen=True)
+class ZonePrediction:
+    """Per branch of one zone: the estimated losses at the zone's two ends and its middle (in
+    X), the estimated minimum over the zone (of those three and of the parabola through them),
+    and the largest residual left at the three points."""
+    branches: np.ndarray
+    losses_mw: np.ndarray          # (m, 3): X_lo, the middle, X_hi
+    minimum_mw: np.ndarray
+    residual_pu: np.ndarray
+
+
+def _parabola_minimum(values: np.ndarray) -> np.ndarray:
+    """Minimum over [0, 1] of the parabola through (0, v0), (0.5, v1), (1, v2), per row."""
+    v0, v1, v2 = values[:, 0], values[:, 1], values[:, 2]
+    a = 2.0 * (v0 - 2.0 * v1 + v2)
+    b = -3.0 * v0 + 4.0 * v1 - v2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.where(a > 0, np.clip(-b / (2.0 * a), 0.0, 1.0), 0.0)
+    inside = a * vertex ** 2 + b * vertex + v0
+    return np.minimum(np.min(values, axis=1), np.where(np.isfinite(inside), inside, -np.inf))
+
+
+def predict_zone(base: ScreeningBase, branches, zone: TcscZone, x_l_pu: float, x_c_pu: float,
+                 batch: int = PREDICTION_BATCH, progress=None) -> ZonePrediction:
+    """`predict` at the zone's two reactance ends and its middle for every branch, in batches.
+
+    Parameters
+    ----------
+    base : ScreeningBase
+    branches : sequence of int
+    zone : TcscZone
+    x_l_pu, x_c_pu : float
+    batch : int
+        Branches per call of `predict`.
+    progress : callable, optional
+        progress(done, total) after each batch.
+    """
+    ks = np.asarray(branches, dtype=np.int64)
+    x_lo, x_hi = zone.reactance_range_pu(x_l_pu, x_c_pu)
+    points = np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi])
+    losses, residual = [], []
+    for start in range(0, ks.size, batch):
+        chunk = ks[start:start + batch]
+        result = predict(base, chunk, np.repeat(points[None, :], chunk.size, axis=0))
+        losses.append(result.losses_mw)
+        residual.append(result.residual_pu)
+        if progress is not None:
+            progress(min(ks.size, start + batch), ks.size)
+    losses = np.concatenate(losses) if losses else np.zeros((0, 3))
+    residual = np.concatenate(residual) if residual else np.zeros((0, 3))
+    return ZonePrediction(ks, losses, _parabola_minimum(losses), np.max(residual, axis=1))
+
+
+# --------------------------------------------------------------------------------------------
+# The screened placement: exact NLPs in the order of the optimistic bounds
+# --------------------------------------------------------------------------------------------
+
+# The error model of the estimate (docs/tcsc.md, section 6): |estimate - L_k(z*)| <=
+# KAPPA * baseMVA * residual + FLOOR_MW, where residual = max |F_k| left at the estimate's point.
+# Measured on every (line, zone) of case57, case118, case300 and case1354pegase against the
+# exhaustive NLPs (see docs/tcsc.md for the numbers); KAPPA = 2 leaves a margin over the largest
+# ratio measured. Every pair solved exactly re-checks the model
+# (`ScreeningReport.worst_bound_ratio`); a violation makes the placement fall back to
+# exhaustive NLPs in that zone.
+KAPPA = 2.0
+FLOOR_MW = 1e-6
+# pairs whose residual after the local solve is above this get the chord steps (tier 2)
+REFINE_RESIDUAL_PU = 1e-6
+OUTER_ITERATIONS = 2
+REFINE_BATCH = 32
+# The exact NLPs of the screened placement stop a power flow whose mismatch exceeds this (pu on
+# baseMVA): from the base solution a TCSC starts Newton at most at a few hundred pu on the
+# shipped grids, and the runs that never converge oscillate at 1e1-1e5 pu for all NR_MAX_ITER
+# steps; the bench checks that the unsolved sets equal the exhaustive run's.
+DIVERGENCE_PU = 1e3
+
+
+@dataclasses.dataclass(frozen=True)
+class ScreeningReport:
+    """What the screening did in one zone, for the certificate."""
+    zone: str
+    pairs: int                      # candidate branches
+    refined: int                    # pairs given the chord steps
+    exact: int                      # exact NLPs solved (in order of the bound)
+    exact_unsolved: int             # of those, without a power-flow solution
+    screened_out: int               # never solved: their bound is above the best losses found
+    best_losses_mw: float
+    smallest_screened_bound_mw: float     # min bound over the screened-out pairs (>= best)
+    worst_bound_ratio: float        # max over exact pairs of (estimate - exact) / allowance
+    fallback: bool                  # the error model failed on a pair: exhaustive in this zone
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def bounds_mw(prediction: ZonePrediction, base_mva: float, kappa: float = KAPPA) -> np.ndarray:
+    """The optimistic bound of each branch: the estimated minimum minus the error allowance.
+
+    The allowance has three parts: the estimate's error at the three points (KAPPA baseMVA
+    residual), the interpolation between them (the parabola's own curvature term,
+    |L_lo - 2 L_mid + L_hi| / 2, which bounds a dip of the true function below the parabola when
+    the third-order term is smaller than the second-order one), and FLOOR_MW."""
+    values = prediction.losses_mw
+    curvature = 0.5 * np.abs(values[:, 0] - 2.0 * values[:, 1] + values[:, 2])
+    allowance = kappa * base_mva * prediction.residual_pu + curvature + FLOOR_MW
+    bound = prediction.minimum_mw - allowance
+    return np.where(np.isfinite(bound), bound, -np.inf)
+
+
+def refine(base: ScreeningBase, prediction: ZonePrediction, zone: TcscZone, x_l_pu: float, x_c_pu: float,
+           keep: int = 1, batch: int = PREDICTION_BATCH, outer_iterations: int = OUTER_ITERATIONS,
+           residual_pu: float = REFINE_RESIDUAL_PU) -> tuple[ZonePrediction, int]:
+    """The chord steps of `predict` for the branches that could be among the `keep` best.
+
+    A branch needs them when its residual after the local solve is above `residual_pu` and its
+    optimistic bound is below the `keep`-th smallest pessimistic one (estimate plus allowance):
+    the others are beaten by `keep` branches whatever their errors. Returns the updated
+    prediction and how many branches were refined."""
+    bound = bounds_mw(prediction, base.grid.base_mva)
+    pessimistic = np.sort(np.where(np.isfinite(bound), 2.0 * prediction.minimum_mw - bound, np.inf))
+    threshold = pessimistic[min(keep, pessimistic.size) - 1] if pessimistic.size else math.inf
+    chosen = np.flatnonzero(~(prediction.residual_pu <= residual_pu) & (bound < threshold))
+    if chosen.size == 0:
+        return prediction, 0
+    x_lo, x_hi = zone.reactance_range_pu(x_l_pu, x_c_pu)
+    points = np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi])
+    losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
+    for start in range(0, chosen.size, batch):
+        rows = chosen[start:start + batch]
+        result = predict(base, prediction.branches[rows], np.repeat(points[None, :], rows.size, axis=0),
+                         outer_iterations=outer_iterations)
+        losses[rows] = result.losses_mw
+        residual[rows] = np.max(result.residual_pu, axis=1)
+    return ZonePrediction(prediction.branches, losses, _parabola_minimum(losses), residual), int(chosen.size)
+
+
+def place_screened(context, candidates, zones, *, keep: int = 1,
+                   progress: Callable[[str, int, int], None] | None = None):
+    """The placement of every zone by screening: predictions for all candidates, exact NLPs
+    (`synth.tcsc.placement.place_on_branch`) in ascending order of the optimistic bound until
+    the bound of the next pair is not below the `keep`-th best exact losses of the zone.
+
+    Every pair solved exactly re-checks the bound; should an exact result lie below its own
+    bound (the error model failed), the zone falls back to exact NLPs on all its candidates.
+
+    Parameters
+    ----------
+    context : PlacementContext
+    candidates : sequence of int
+        Branch indices.
+    zones : sequence of TcscZone
+    keep : int
+        How many of the best pairs per zone the stop rule guarantees (1: the best).
+    progress : callable, optional
+        progress(stage, done, total): stage "screening" over the prediction batches of all
+        zones, then "placement" over all (branch, zone) pairs (a pair is done when solved
+        exactly or screened out).
+
+    Returns
+    -------
+    tuple
+        (list of BranchPlacement solved exactly, list of ScreeningReport, timings dict with
+        inverse_s, prediction_s, exact_s).
+    """
+    import time
+
+    from synth.tcsc.placement import place_on_branch, solve_compensated
+
+    start = time.perf_counter()
+    # exact power flows whose mismatch leaves DIVERGENCE_PU stop there as unsolved
+    context = dataclasses.replace(context, divergence_pu=DIVERGENCE_PU)
+    grid = context.grid
+    ks = np.asarray(candidates, dtype=np.int64)
+    base_adm = build_admittance(grid, context.x_base_pu)
+    flow = solve_compensated(context, base_adm, context.v_base, keep_jacobian=False)
+    positions = flow.positions if flow.positions is not None else state_positions(grid)
+    base = screening_base(grid, flow.v, flow.sbus, positions, context.x_base_pu)
+    inverse_s = time.perf_counter() - start
+
+    batches = -(-ks.size // PREDICTION_BATCH)
+    x_points = []
+    predictions = []
+    for z, zone in enumerate(zones):
+        def batch_done(done, total, _z=z):
+            if progress is not None:
+                progress("screening", _z * batches + -(-done // PREDICTION_BATCH), batches * len(zones))
+        predictions.append(predict_zone(base, ks, zone, context.x_l_pu, context.x_c_pu, progress=batch_done))
+        x_lo, x_hi = zone.reactance_range_pu(context.x_l_pu, context.x_c_pu)
+        x_points.append(np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi]))
+    prediction_s = time.perf_counter() - start - inverse_s
+    refine_s = 0.0
+
+    results, reports = [], []
+    total, decided = ks.size * len(zones), 0
+    for zone, prediction, points in zip(zones, predictions, x_points):
+        losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
+        refined = residual <= REFINE_RESIDUAL_PU            # nothing left to refine
+        refined_count = 0
+
+        def bound_of(rows):
+            return bounds_mw(ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]),
+                                            residual[rows]), grid.base_mva)
+
+        bound = bound_of(np.arange(ks.size))
+        solved = np.zeros(ks.size, dtype=bool)
+        exact_losses: list[float] = []
+        solved_here, unsolved, worst, fallback = [], 0, -math.inf, False
+        while True:
+            threshold = sorted(exact_losses)[keep - 1] if len(exact_losses) >= keep else math.inf
+            open_rows = np.flatnonzero(~solved & (bound < threshold))
+            if open_rows.size == 0:
+                break
+            open_rows = open_rows[np.argsort(bound[open_rows], kind="stable")]
+            i = int(open_rows[0])
+            if not refined[i]:
+                # tier 2: the chord steps, for the next unrefined pairs in the order of the bound
+                t_refine = time.perf_counter()
+                rows = open_rows[~refined[open_rows]][:REFINE_BATCH]
+                result = predict(base, ks[rows], np.repeat(points[None, :], rows.size, axis=0),
+                                 outer_iterations=OUTER_ITERATIONS)
+                losses[rows] = result.losses_mw
+                residual[rows] = np.max(result.residual_pu, axis=1)
+                refined[rows] = True
+                refined_count += rows.size
+                bound[rows] = bound_of(rows)
+                refine_s += time.perf_counter() - t_refine
+                continue
+            result = place_on_branch(context, int(ks[i]), zone, base_adm)
+            solved[i] = True
+            solved_here.append(result)
+            decided += 1
+            if progress is not None:
+                progress("placement", decided, total)
+            if not result.solved:
+                unsolved += 1
+                continue
+            exact_losses.append(result.losses_mw)
+            estimate = _parabola_minimum(losses[i:i + 1])[0]
+            allowance = estimate - bound[i]
+            if np.isfinite(allowance) and allowance > 0:
+                worst = max(worst, (estimate - result.losses_mw) / allowance)
+            if result.losses_mw < bound[i]:
+                fallback = True
+                break
+        if fallback:
+            for i in np.flatnonzero(~solved):
+                result = place_on_branch(context, int(ks[i]), zone, base_adm)
+                solved[i] = True
+                solved_here.append(result)
+                decided += 1
+                if progress is not None:
+                    progress("placement", decided, total)
+                unsolved += not result.solved
+        rest = np.flatnonzero(~solved)
+        decided += rest.size
+        if progress is not None:
+            progress("placement", decided, total)
+        best = min((r.losses_mw for r in solved_here if r.solved), default=math.nan)
+        reports.append(ScreeningReport(
+            zone.name, int(ks.size), refined_count, len(solved_here), unsolved, int(rest.size), float(best),
+            float(np.min(bound[rest])) if rest.size else math.inf, float(worst), fallback))
+        results.extend(solved_here)
+    timings = {"inverse_s": inverse_s, "prediction_s": prediction_s, "refine_s": refine_s,
+               "exact_s": time.perf_counter() - start - inverse_s - prediction_s - refine_s}
+    return results, reports, timings

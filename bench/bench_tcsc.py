@@ -2,6 +2,7 @@
 
     python -m bench.bench_tcsc [--repeats 5] [--case case57] [--json]
     python -m bench.bench_tcsc --multi [--devices 2 3 4] [--zone capacitive] [--repeats 3] [--json]
+    python -m bench.bench_tcsc --scale [--cases case57 case118 ...] [--exhaustive-up-to 3000] [--json]
 
 Measured in one run, on the catalog problem `lakdja-ieee57-tcsc`:
 - `synthesize` end to end (case load, base power flow, adjoint, every (branch, zone) NLP,
@@ -18,6 +19,14 @@ and power flows; then the joint optimisers alone on the SQP's final branches fro
 nominal angle (a start away from the optimum, where the optimiser has work to do), and the loss
 difference between the two in both settings, from power flows at the points found solved again
 to 1e-12 pu (docs/tcsc.md, section 6).
+
+With `--scale`: the placement (every line, both of the paper's zones) against grid size, in one
+run per case: the screened placement (`synth.tcsc.screening.place_screened`: base LU and J0^-1,
+the predictions, the chord steps, the exact NLPs) and, for grids up to `--exhaustive-up-to`
+buses, the exhaustive one (`synth.tcsc.placement.place_all`, jobs = 1) on the same context, with
+the ratio of their times, the NLP counts, and whether both found the same best branch, angle and
+losses per zone and the same verdict (solved or not) on every pair the screening solved exactly
+(docs/tcsc.md, section 6, the placement-time table).
 """
 from __future__ import annotations
 
@@ -143,6 +152,66 @@ def print_multi(summary: dict) -> None:
             print(f"{'':>2}  {setting:<12}  L(l-bfgs-b) - L(sqp), re-solved = {row[setting]['losses_difference_mw']:.3e} MW")
 
 
+def bench_scale(cases: list[str], exhaustive_up_to: int) -> dict:
+    import numpy as np
+
+    from synth.grid import powerflow as pf
+    from synth.grid.cases import load_grid
+    from synth.tcsc import device, placement, screening
+
+    rows = []
+    for case in cases:
+        grid = load_grid(case)
+        base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
+        context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), 0.3, 0.1)
+        lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
+        start = time.perf_counter()
+        screened, reports, timings = screening.place_screened(context, lines, device.PAPER_ZONES)
+        screened_s = time.perf_counter() - start
+        row = {"case": case, "buses": grid.n_bus, "branches": grid.n_branch, "lines": len(lines),
+               "pairs": 2 * len(lines), "screened_s": screened_s, **timings,
+               "exact_nlps": sum(r.exact for r in reports), "exact_unsolved": sum(r.exact_unsolved for r in reports),
+               "refined": sum(r.refined for r in reports),
+               "worst_bound_ratio": max(r.worst_bound_ratio for r in reports),
+               "fallback": any(r.fallback for r in reports), "zones": {}}
+        best_screened = {}
+        for zone in device.PAPER_ZONES:
+            found = min((r for r in screened if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+            best_screened[zone.name] = found
+            row["zones"][zone.name] = {"best": f"{found.from_bus}-{found.to_bus}", "alpha_deg": found.alpha_deg,
+                                       "losses_mw": found.losses_mw}
+        if grid.n_bus <= exhaustive_up_to:
+            start = time.perf_counter()
+            exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines])
+            row["exhaustive_s"] = time.perf_counter() - start
+            row["ratio_screened_over_exhaustive"] = screened_s / row["exhaustive_s"]
+            verdict = {(r.branch, r.zone): r.solved for r in exhaustive}
+            row["same_verdicts"] = all(verdict[(r.branch, r.zone)] == r.solved for r in screened)
+            row["exhaustive_unsolved"] = sum(not r.solved for r in exhaustive)
+            for zone in device.PAPER_ZONES:
+                best = min((r for r in exhaustive if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+                found = best_screened[zone.name]
+                row["zones"][zone.name]["exhaustive_best"] = f"{best.from_bus}-{best.to_bus}"
+                row["zones"][zone.name]["same_optimum"] = (found.branch, found.alpha_deg, found.losses_mw) == (
+                    best.branch, best.alpha_deg, best.losses_mw)
+        rows.append(row)
+        print_scale_row(row)
+    return {"rows": rows, "exhaustive_up_to": exhaustive_up_to}
+
+
+def print_scale_row(row: dict) -> None:
+    zones = "; ".join(f"{name} {z['best']} at {z['alpha_deg']:.4g} deg {z['losses_mw']:.4f} MW"
+                      + (f" (exhaustive {z['exhaustive_best']}, same: {z['same_optimum']})" if "exhaustive_best" in z else "")
+                      for name, z in row["zones"].items())
+    exhaustive = (f", exhaustive {row['exhaustive_s']:.1f} s (ratio {row['ratio_screened_over_exhaustive']:.3f}, "
+                  f"same verdicts {row['same_verdicts']})" if "exhaustive_s" in row else ", exhaustive not run")
+    print(f"{row['case']}: {row['buses']} buses, {row['lines']} lines, {row['pairs']} pairs; screened "
+          f"{row['screened_s']:.1f} s (inverse {row['inverse_s']:.1f}, prediction {row['prediction_s']:.1f}, "
+          f"chord {row['refine_s']:.1f}, exact {row['exact_s']:.1f}; {row['exact_nlps']} exact NLPs, "
+          f"{row['exact_unsolved']} unsolved, {row['refined']} refined, worst bound ratio "
+          f"{row['worst_bound_ratio']:.3f}){exhaustive}; {zones}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.bench_tcsc", description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
@@ -154,7 +223,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--alpha-range", type=float, nargs=2, metavar=("MIN_DEG", "MAX_DEG"))
     parser.add_argument("--x-l-pu", type=float, default=0.3)
     parser.add_argument("--x-c-pu", type=float, default=0.1)
+    parser.add_argument("--scale", action="store_true", help="placement time against grid size, screened vs exhaustive")
+    parser.add_argument("--cases", nargs="+", default=["case57", "case118", "case300", "case1354pegase", "case2869pegase"])
+    parser.add_argument("--exhaustive-up-to", type=int, default=3000, metavar="BUSES",
+                        help="run the exhaustive placement on grids up to this many buses")
     args = parser.parse_args(argv)
+
+    if args.scale:
+        summary = bench_scale(args.cases, args.exhaustive_up_to)
+        if args.json:
+            print(json.dumps(summary, indent=2))
+        return 0
 
     if args.multi:
         summary = bench_multi(args.case, args.devices, args.zone, args.repeats if args.repeats != 5 else 3,

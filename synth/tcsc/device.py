@@ -36,7 +36,8 @@ CAPACITIVE, INDUCTIVE = "capacitive", "inductive"
 
 # Firing angles closer than this to a resonance of eq. 5 are refused (spec zones, insertions and
 # `synth powerflow --tcsc`): X_TCSC grows like 1 / (alpha - alpha_r) there (with X_L = 0.1,
-# X_C = 0.3 pu: 6.5 pu at 1 deg, 4.7e6 pu at 1e-6 deg), and verification demands this margin.
+# X_C = 0.3 pu, alpha_r = 123.5932 deg: -954 pu at 123.6 deg), and verification demands this
+# margin.
 RESONANCE_TOLERANCE_DEG = 2.0
 
 

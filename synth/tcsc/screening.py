@@ -1,33 +1,39 @@
 """Screening the placement at grid scale: every branch's losses predicted from the base case.
 
-docs/tcsc.md, section 6. A TCSC on branch k changes only that branch's series admittance,
+docs/tcsc.md, section 6b. A TCSC on branch k changes only that branch's series admittance,
 y_s -> y_s' = 1 / (r + j(x + X)), so the mismatch of the compensated grid is the base mismatch
-plus the four entries of the branch's 2x2 change at its buses f and t:
+plus the (at most four) entries of the branch's 2x2 change at its buses f and t:
 
     F_k(z) = F(z) + E Delta_k(z),   J_k(z0) = J0 + E D_k E^T,
 
-with E the selector of the (at most four) Newton rows and columns of f and t, Delta_k the
-complex powers of `pi_admittance(y_s' - y_s, 0, N)` and D_k their derivatives at z0 (the
-entries of `synth.grid.sensitivity.branch_flow_gradient`, for the change matrix). With the
-base Jacobian's inverse (dense, `jacobian_inverse`) and B_k = E^T J0^-1 E (a 4x4 block),
+with E the selector of the Newton rows (and columns) of f and t, Delta_k the complex powers of
+`pi_admittance(y_s' - y_s, 0, N)` and D_k their derivatives at z0. With the base Jacobian's
+inverse (dense, `jacobian_inverse`) and its 4x4 block B_k = E^T J0^-1 E, `predict` estimates
+L_k(z*) for many (branch, X) pairs at once:
 
 1. one Newton step of the compensated power flow from the base solution, by the
    Sherman-Morrison-Woodbury formula (no factorisation per branch):
-       dz = -J_k(z0)^-1 E rho_k = -J0^-1 E w,   w = (I + D_k B_k)^-1 rho_k,   rho_k = Delta_k(z0);
-2. the losses at z1 = z0 + dz corrected by the adjoint-weighted residual, which makes the
-   estimate of L_k(z*) second-order accurate in the remaining Newton step:
-       L_k(z*) ~ L_k(z1) - lambda_k' F_k(z1),   J_k(z0)' lambda_k = grad L_k(z0),
+       z1 = z0 - J0^-1 E w,   w = (I + D_k B_k)^-1 rho_k,   rho_k = Delta_k(z0);
+2. the balance of f and t solved exactly in w with the rest of the grid answering linearly
+   (`_local_newton`: O(degree) per evaluation; after step 1 about 99 % of |F_k|^2 sits at f
+   and t);
+3. optionally (`outer_iterations`) chord steps on the whole compensated power flow,
+   z <- z - J_k(z0)^-1 F_k(z) (one solve with J0's LU and the Woodbury correction), each
+   followed by step 2 again;
+4. the losses there corrected by the adjoint-weighted residual, second-order accurate in the
+   remaining Newton step:
+       L_k(z*) ~ L_k(z) - lambda_k' F_k(z),   J_k(z0)' lambda_k = grad L_k(z0),
        lambda_k = lambda0 + J0^-T E u,   u = h - (I + D_k' B_k')^-1 D_k' (lambda0_E + B_k' h),
-   where lambda0 is the base adjoint (`loss_sensitivity`) and h the gradient of the branch's
-   own loss change at f, t;
-3. dL/dX at the estimate: the adjoint formula of section 5 at z1 with lambda_k.
+   lambda0 the base adjoint (`loss_sensitivity`), h the gradient of the branch's own loss
+   change; and the residual max |F_k(z)| left, which measures how far from solved z was.
 
-Everything is vectorised over a batch of branches (one sparse product Y_bus V1 for all
-columns). `predict_zone` gives, per (branch, zone), the estimate at the zone's two ends and
-the minimum of the cubic Hermite interpolant through them (values and slopes), plus the
-residual max |F_k(z1)| that measures how far from converged the one-step point was. The
-placement (`synth.tcsc.placement.place_screened`) solves exact NLPs in the order of the
-predictions and stops when no unsolved branch's optimistic bound can beat the best found.
+`place_screened` predicts every (branch, zone) at the zone's ends and middle (steps 1, 2, 4),
+then in ascending order of the optimistic bound (`bounds_mw`: the estimated minimum minus an
+error allowance) gives the next pairs the chord steps at five points (3) and solves exact NLPs
+(`synth.tcsc.placement.place_on_branch`), until no unsolved pair's bound is below the best
+exact losses. The error model behind the bound is measured, not proven (module constants,
+docs/tcsc.md); every exact NLP re-checks it, and a pair whose exact losses lie below its bound
+sends the zone back to exhaustive NLPs.
 """
 from __future__ import annotations
 
@@ -361,6 +367,31 @@ def _parabola_minimum(values: np.ndarray) -> np.ndarray:
     return np.minimum(np.min(values, axis=1), np.where(np.isfinite(inside), inside, -np.inf))
 
 
+def _lagrange_samples(nodes: int, samples: int = 65) -> np.ndarray:
+    """(samples, nodes) matrix: the polynomial through equispaced values on [0, 1] at `samples`
+    equispaced points (Lagrange basis)."""
+    tau = np.linspace(0.0, 1.0, samples)[:, None]
+    x = np.linspace(0.0, 1.0, nodes)
+    basis = np.ones((samples, nodes))
+    for j in range(nodes):
+        for i in range(nodes):
+            if i != j:
+                basis[:, j] *= (tau[:, 0] - x[i]) / (x[j] - x[i])
+    return basis
+
+
+_QUARTIC = _lagrange_samples(5)
+
+
+def fine_minimum_mw(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """From five equispaced values per row (the zone's ends, quarter points and middle): the
+    minimum of the quartic through them (and of the values), and the interpolation allowance
+    |that - the 3-point parabola's minimum|, the change the two extra points made."""
+    quartic = np.minimum(np.min(_QUARTIC @ values.T, axis=0), np.min(values, axis=1))
+    coarse = _parabola_minimum(values[:, [0, 2, 4]])
+    return quartic, np.abs(quartic - coarse)
+
+
 def predict_zone(base: ScreeningBase, branches, zone: TcscZone, x_l_pu: float, x_c_pu: float,
                  batch: int = PREDICTION_BATCH, progress=None) -> ZonePrediction:
     """`predict` at the zone's two reactance ends and its middle for every branch, in batches.
@@ -434,45 +465,21 @@ class ScreeningReport:
         return dataclasses.asdict(self)
 
 
-def bounds_mw(prediction: ZonePrediction, base_mva: float, kappa: float = KAPPA) -> np.ndarray:
+def bounds_mw(prediction: ZonePrediction, base_mva: float, kappa: float = KAPPA,
+              interpolation_mw: np.ndarray | None = None) -> np.ndarray:
     """The optimistic bound of each branch: the estimated minimum minus the error allowance.
 
     The allowance has three parts: the estimate's error at the three points (KAPPA baseMVA
-    residual), the interpolation between them (the parabola's own curvature term,
+    residual), the interpolation between them (by default the parabola's own curvature term,
     |L_lo - 2 L_mid + L_hi| / 2, which bounds a dip of the true function below the parabola when
-    the third-order term is smaller than the second-order one), and FLOOR_MW."""
+    the third-order term is smaller than the second-order one; after the chord steps the five-
+    point estimate of `fine_minimum_mw`), and FLOOR_MW."""
     values = prediction.losses_mw
-    curvature = 0.5 * np.abs(values[:, 0] - 2.0 * values[:, 1] + values[:, 2])
-    allowance = kappa * base_mva * prediction.residual_pu + curvature + FLOOR_MW
+    if interpolation_mw is None:
+        interpolation_mw = 0.5 * np.abs(values[:, 0] - 2.0 * values[:, 1] + values[:, 2])
+    allowance = kappa * base_mva * prediction.residual_pu + interpolation_mw + FLOOR_MW
     bound = prediction.minimum_mw - allowance
     return np.where(np.isfinite(bound), bound, -np.inf)
-
-
-def refine(base: ScreeningBase, prediction: ZonePrediction, zone: TcscZone, x_l_pu: float, x_c_pu: float,
-           keep: int = 1, batch: int = PREDICTION_BATCH, outer_iterations: int = OUTER_ITERATIONS,
-           residual_pu: float = REFINE_RESIDUAL_PU) -> tuple[ZonePrediction, int]:
-    """The chord steps of `predict` for the branches that could be among the `keep` best.
-
-    A branch needs them when its residual after the local solve is above `residual_pu` and its
-    optimistic bound is below the `keep`-th smallest pessimistic one (estimate plus allowance):
-    the others are beaten by `keep` branches whatever their errors. Returns the updated
-    prediction and how many branches were refined."""
-    bound = bounds_mw(prediction, base.grid.base_mva)
-    pessimistic = np.sort(np.where(np.isfinite(bound), 2.0 * prediction.minimum_mw - bound, np.inf))
-    threshold = pessimistic[min(keep, pessimistic.size) - 1] if pessimistic.size else math.inf
-    chosen = np.flatnonzero(~(prediction.residual_pu <= residual_pu) & (bound < threshold))
-    if chosen.size == 0:
-        return prediction, 0
-    x_lo, x_hi = zone.reactance_range_pu(x_l_pu, x_c_pu)
-    points = np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi])
-    losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
-    for start in range(0, chosen.size, batch):
-        rows = chosen[start:start + batch]
-        result = predict(base, prediction.branches[rows], np.repeat(points[None, :], rows.size, axis=0),
-                         outer_iterations=outer_iterations)
-        losses[rows] = result.losses_mw
-        residual[rows] = np.max(result.residual_pu, axis=1)
-    return ZonePrediction(prediction.branches, losses, _parabola_minimum(losses), residual), int(chosen.size)
 
 
 def place_screened(context, candidates, zones, *, keep: int = 1,
@@ -527,7 +534,7 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
                 progress("screening", _z * batches + -(-done // PREDICTION_BATCH), batches * len(zones))
         predictions.append(predict_zone(base, ks, zone, context.x_l_pu, context.x_c_pu, progress=batch_done))
         x_lo, x_hi = zone.reactance_range_pu(context.x_l_pu, context.x_c_pu)
-        x_points.append(np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi]))
+        x_points.append(np.linspace(x_lo, x_hi, 5))
     prediction_s = time.perf_counter() - start - inverse_s
     refine_s = 0.0
 
@@ -535,12 +542,24 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
     total, decided = ks.size * len(zones), 0
     for zone, prediction, points in zip(zones, predictions, x_points):
         losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
-        refined = residual <= REFINE_RESIDUAL_PU            # nothing left to refine
+        fine = np.full((ks.size, 5), np.nan)                 # five points, after the chord steps
+        refined = np.zeros(ks.size, dtype=bool)
         refined_count = 0
 
+        def estimate_of(rows):
+            """(estimated zone minimum, optimistic bound) of the rows."""
+            coarse = ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]), residual[rows])
+            minimum, bound = coarse.minimum_mw, bounds_mw(coarse, grid.base_mva)
+            done = refined[rows]
+            if np.any(done):
+                quartic, interpolation = fine_minimum_mw(fine[rows[done]])
+                finer = ZonePrediction(ks[rows[done]], losses[rows[done]], quartic, residual[rows[done]])
+                minimum[done] = quartic
+                bound[done] = bounds_mw(finer, grid.base_mva, interpolation_mw=interpolation)
+            return minimum, np.where(np.isfinite(bound), bound, -np.inf)
+
         def bound_of(rows):
-            return bounds_mw(ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]),
-                                            residual[rows]), grid.base_mva)
+            return estimate_of(rows)[1]
 
         bound = bound_of(np.arange(ks.size))
         solved = np.zeros(ks.size, dtype=bool)
@@ -559,7 +578,8 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
                 rows = open_rows[~refined[open_rows]][:REFINE_BATCH]
                 result = predict(base, ks[rows], np.repeat(points[None, :], rows.size, axis=0),
                                  outer_iterations=OUTER_ITERATIONS)
-                losses[rows] = result.losses_mw
+                fine[rows] = result.losses_mw
+                losses[rows] = result.losses_mw[:, [0, 2, 4]]
                 residual[rows] = np.max(result.residual_pu, axis=1)
                 refined[rows] = True
                 refined_count += rows.size
@@ -576,7 +596,7 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
                 unsolved += 1
                 continue
             exact_losses.append(result.losses_mw)
-            estimate = _parabola_minimum(losses[i:i + 1])[0]
+            estimate = estimate_of(np.array([i]))[0][0]
             allowance = estimate - bound[i]
             if np.isfinite(allowance) and allowance > 0:
                 worst = max(worst, (estimate - result.losses_mw) / allowance)

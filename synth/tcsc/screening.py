@@ -298,50 +298,56 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
     own = [(shifted(pos.p_row[bus], va0, bus), shifted(pos.q_row[bus], vm0, bus)) for bus in (f, t)]
     sbus = base.sbus
 
-    def residual(w_now):
+    def residual(w_now, rows):
+        """G at the pairs `rows` (the columns still iterating: a converged pair's w and G no
+        longer change, so they are not evaluated again)."""
         # the state of f and t themselves: z_I = z0_I - B w
-        dz_own = -np.einsum("mab,mb->ma", block, w_now)
-        v_f = (own[0][1] + dz_own[:, 1]) * np.exp(1j * (own[0][0] + dz_own[:, 0]))
-        v_t = (own[1][1] + dz_own[:, 3]) * np.exp(1j * (own[1][0] + dz_own[:, 2]))
+        dz_own = -np.einsum("mab,mb->ma", block[rows], w_now)
+        v_f = (own[0][1][rows] + dz_own[:, 1]) * np.exp(1j * (own[0][0][rows] + dz_own[:, 0]))
+        v_t = (own[1][1][rows] + dz_own[:, 3]) * np.exp(1j * (own[1][0][rows] + dz_own[:, 2]))
         out = []
         for (neighbours, values, c_theta, c_vm, theta0, magnitude0), v_own, bus, extra in (
                 (sides[0], v_f, f, (change.ff, change.ft)), (sides[1], v_t, t, (change.tf, change.tt))):
-            theta = theta0 - np.einsum("mka,ma->mk", c_theta, w_now)
-            magnitude = magnitude0 - np.einsum("mka,ma->mk", c_vm, w_now)
-            current = np.sum(values * magnitude * np.exp(1j * theta), axis=1)
-            current += extra[0] * v_f + extra[1] * v_t
-            s_bus = v_own * np.conj(current) - sbus[bus]
+            theta = theta0[rows] - np.einsum("mka,ma->mk", c_theta[rows], w_now)
+            magnitude = magnitude0[rows] - np.einsum("mka,ma->mk", c_vm[rows], w_now)
+            current = np.sum(values[rows] * magnitude * np.exp(1j * theta), axis=1)
+            current += extra[0][rows] * v_f + extra[1][rows] * v_t
+            s_bus = v_own * np.conj(current) - sbus[bus[rows]]
             out += [s_bus.real, s_bus.imag]
-        return np.where(valid, np.stack(out, axis=1), 0.0)
+        return np.where(valid[rows], np.stack(out, axis=1), 0.0)
 
-    g = residual(w)
+    w = np.array(w, dtype=float, copy=True)
+    g = residual(w, pair)
     active = np.max(np.abs(g), axis=1) > tol_pu
     eye = np.eye(4)
     for _ in range(max_iter):
-        if not np.any(active):
+        rows = np.flatnonzero(active)
+        if rows.size == 0:
             break
-        step = 1e-7 * np.maximum(1.0, np.max(np.abs(w), axis=1))
-        jac = np.empty((m, 4, 4))
+        w_rows, g_rows = w[rows], g[rows]
+        step = 1e-7 * np.maximum(1.0, np.max(np.abs(w_rows), axis=1))
+        jac = np.empty((rows.size, 4, 4))
         for a in range(4):
-            trial = w.copy()
+            trial = w_rows.copy()
             trial[:, a] += step
-            jac[:, :, a] = (residual(trial) - g) / step[:, None]
-        jac = np.where(valid[:, :, None] & valid[:, None, :], jac, eye[None, :, :])
+            jac[:, :, a] = (residual(trial, rows) - g_rows) / step[:, None]
+        mask = valid[rows]
+        jac = np.where(mask[:, :, None] & mask[:, None, :], jac, eye[None, :, :])
         try:
-            dw = np.linalg.solve(jac, g[:, :, None])[:, :, 0]
+            dw = np.linalg.solve(jac, g_rows[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
-            dw = np.zeros_like(w)
-            for i in range(m):
+            dw = np.zeros_like(w_rows)
+            for i in range(rows.size):
                 try:
-                    dw[i] = np.linalg.solve(jac[i], g[i])
+                    dw[i] = np.linalg.solve(jac[i], g_rows[i])
                 except np.linalg.LinAlgError:
                     dw[i] = 0.0
-        w_new = np.where(active[:, None], w - dw, w)
-        g_new = residual(w_new)
+        w_new = w_rows - dw
+        g_new = residual(w_new, rows)
         finite = np.all(np.isfinite(g_new), axis=1)
-        w = np.where(finite[:, None], w_new, w)
-        g = np.where(finite[:, None], g_new, g)
-        active &= finite & (np.max(np.abs(g), axis=1) > tol_pu)
+        w[rows] = np.where(finite[:, None], w_new, w_rows)
+        g[rows] = np.where(finite[:, None], g_new, g_rows)
+        active[rows] = finite & (np.max(np.abs(g[rows]), axis=1) > tol_pu)
     return w
 
 

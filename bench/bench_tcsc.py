@@ -2,7 +2,7 @@
 
     python -m bench.bench_tcsc [--repeats 5] [--case case57] [--json]
     python -m bench.bench_tcsc --multi [--devices 2 3 4] [--zone capacitive] [--repeats 3] [--json]
-    python -m bench.bench_tcsc --scale [--cases case57 case118 ...] [--exhaustive-up-to 3000] [--json]
+    python -m bench.bench_tcsc --scale [--cases case57 case118 ...] [--exhaustive-up-to 400] [--json]
 
 Measured in one run, on the catalog problem `lakdja-ieee57-tcsc`:
 - `synthesize` end to end (case load, base power flow, adjoint, every (branch, zone) NLP,
@@ -26,7 +26,9 @@ the predictions, the chord steps, the exact NLPs) and, for grids up to `--exhaus
 buses, the exhaustive one (`synth.tcsc.placement.place_all`, jobs = 1) on the same context, with
 the ratio of their times, the NLP counts, and whether both found the same best branch, angle and
 losses per zone and the same verdict (solved or not) on every pair the screening solved exactly
-(docs/tcsc.md, section 6, the placement-time table).
+(docs/tcsc.md, section 10, the placement-time table). The default runs the exhaustive placement
+up to case300 (minutes); `--exhaustive-up-to 3000` adds PEGASE 1354 and 2869 (about 15 min and
+an hour more on this machine).
 """
 from __future__ import annotations
 
@@ -225,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--x-c-pu", type=float, default=0.1)
     parser.add_argument("--scale", action="store_true", help="placement time against grid size, screened vs exhaustive")
     parser.add_argument("--cases", nargs="+", default=["case57", "case118", "case300", "case1354pegase", "case2869pegase"])
-    parser.add_argument("--exhaustive-up-to", type=int, default=3000, metavar="BUSES",
+    parser.add_argument("--exhaustive-up-to", type=int, default=400, metavar="BUSES",
                         help="run the exhaustive placement on grids up to this many buses")
     args = parser.parse_args(argv)
 

@@ -447,10 +447,11 @@ REFINE_RESIDUAL_PU = 1e-6
 OUTER_ITERATIONS = 2
 REFINE_BATCH = 32
 # The exact NLPs of the screened placement stop a power flow whose mismatch exceeds this (pu on
-# baseMVA): from the base solution a TCSC starts Newton at most at a few hundred pu on the
-# shipped grids, and the runs that never converge oscillate at 1e1-1e5 pu for all NR_MAX_ITER
-# steps; the bench checks that the unsolved sets equal the exhaustive run's.
-DIVERGENCE_PU = 1e3
+# baseMVA): the runs that never converge oscillate at 1e1-1e5 pu for all NR_MAX_ITER steps. At
+# 1e3 pu one PEGASE 2869 pair (2538-6397, "inductive" zone) was stopped at 1.87e3 pu after 2
+# iterations although Newton converges there (losses 94 MW above the best): the cut is 1e4 pu.
+# The bench compares the unsolved sets with the exhaustive run's.
+DIVERGENCE_PU = 1e4
 
 
 @dataclasses.dataclass(frozen=True)

@@ -148,6 +148,9 @@ def listen_warnings(listen: tuple[str, ...], tls: "TlsFiles | None", config_file
     return warnings
 
 
+DEFAULT_CLIENT_SHARE = 8    # requests of one client that may wait at once; more get `busy`
+
+
 @dataclasses.dataclass(frozen=True)
 class ServeOptions:
     """How to run one server. Endpoints are Zenoh locators such as `tcp/127.0.0.1:7447`.
@@ -167,7 +170,7 @@ class ServeOptions:
     zenoh_config_file: Path | None = None
     workers: int = dataclasses.field(default_factory=default_workers)
     queue_limit: int = 32
-    client_share: int | None = 8
+    client_share: int | None = DEFAULT_CLIENT_SHARE
     max_payload_bytes: int = DEFAULT_MAX_PAYLOAD_BYTES
     default_deadline_s: float = 600.0
     max_deadline_s: float = 3600.0

@@ -51,6 +51,7 @@ def run_problem(client, problem: str, deadline_s: float) -> tuple[dict, bool]:
 def main(argv: list[str] | None = None) -> int:
     from problems import catalog
     from service.client import SynthClient
+    from service.config import DEFAULT_CLIENT_SHARE
     from service.process import ServeProcess, loopback_endpoint
     from verify.summary import format_table
 
@@ -73,7 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         server.start()
         print(f"  {server.ready_line}", flush=True)
         with SynthClient((endpoint,)) as client:
-            with concurrent.futures.ThreadPoolExecutor(max_workers=len(problems)) as threads:
+            # one task (a solve, then its verification) per thread: never more waiting than one
+            # client's share of the server's queue, which would be answered `busy`
+            in_flight = min(len(problems), DEFAULT_CLIENT_SHARE)
+            with concurrent.futures.ThreadPoolExecutor(max_workers=in_flight) as threads:
                 futures = {threads.submit(run_problem, client, p, args.deadline_s): p for p in problems}
                 for future in concurrent.futures.as_completed(futures):
                     problem = futures[future]

@@ -166,9 +166,18 @@ def test_two_workers_share_the_load_one_solve_per_request(tmp_path):
             # a plain client on the shared key: Zenoh delivers to one worker (BEST_MATCHING over
             # complete queryables), which forwards to the digest's owner unless it is the owner:
             # each spec is solved once, by its owner, and both workers get plain clients' work
+            # (specs picked so that each worker owns some: the zids are random, and six fixed
+            # specs all land on one worker once in 32 runs)
+            plain: dict[str, list[float]] = {z: [] for z in zids}
+            margin = 0.05
+            while min(len(v) for v in plain.values()) < 2:
+                owner = rendezvous_order(request_digest(PROBLEM, {"gamma_margin_rel": margin}), zids)[0]
+                if len(plain[owner]) < 2:
+                    plain[owner].append(margin)
+                margin = round(margin + 0.001, 6)
             owners = set()
             with plain_session(endpoint) as session:
-                for margin in (0.05, 0.051, 0.052, 0.053, 0.054, 0.055):
+                for margin in sorted(m for v in plain.values() for m in v):
                     overrides = {"gamma_margin_rel": margin}
                     replies = list(session.get(keys.solve_key(PROBLEM), payload=json.dumps(overrides).encode(),
                                                timeout=PATIENCE_S))

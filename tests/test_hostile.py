@@ -309,15 +309,22 @@ def test_a_controller_edited_in_the_store_is_never_served(tmp_path):
 # cancel, and requesters that leave
 # ----------------------------------------------------------------------------------------------
 def _start(endpoint: str, spec: dict, job: str) -> tuple[threading.Thread, dict]:
-    box: dict = {}
+    """A requester solving `spec` on a thread. Its client stays open until `box["release"]` is
+    set: the test calls the same client from its own thread, and the server answers the solve
+    (cancelled) before the cancel, so a client closed on the solve's answer would lose it."""
+    box: dict = {"release": threading.Event()}
 
     def run() -> None:
         try:
             with SynthClient((endpoint,)) as c:
                 box["client"] = c
-                box["result"] = c.solve(spec, job=job, deadline_s=PATIENCE_S)
+                try:
+                    box["result"] = c.solve(spec, job=job, deadline_s=PATIENCE_S)
+                except BaseException as exc:
+                    box["error"] = exc
+                box["release"].wait(PATIENCE_S)
         except BaseException as exc:
-            box["error"] = exc
+            box.setdefault("error", exc)
 
     thread = threading.Thread(target=run)
     thread.start()
@@ -328,8 +335,7 @@ def test_nobody_cancels_another_clients_job(server):
     events = Events()
     with SynthClient((server.endpoint,)) as other:
         other.watch_progress("victim-1", events)
-        # 60 states: minutes of solving, so the job is still there whatever the machine's speed
-        thread, box = _start(server.endpoint, _slow_spec(n=60, seed=11), "victim-1")
+        thread, box = _start(server.endpoint, _slow_spec(seed=11), "victim-1")
         assert events.wait_for("victim-1", "queued")
         for secret in (None, protocol.new_cancel_secret()):
             with pytest.raises(ServiceError) as info:
@@ -341,7 +347,10 @@ def test_nobody_cancels_another_clients_job(server):
         assert "store_dir" not in status.to_dict()
         # the requester itself can
         assert "error" not in box and "result" not in box, (box, server.counters)   # still waiting
-        assert box["client"].cancel("victim-1").cancelled
+        try:
+            assert box["client"].cancel("victim-1").cancelled
+        finally:
+            box["release"].set()
     thread.join(PATIENCE_S)
     assert box["error"].error == "cancelled"
 
@@ -397,6 +406,7 @@ def test_an_undeclared_copy_of_a_requesters_token_does_not_drop_its_request(serv
             watcher.cancel("kept-1", secret=box["client"].cancel_secret("kept-1"))
         except ServiceError:
             pass   # it ended in between: nothing left to cancel
+        box["release"].set()
     thread.join(PATIENCE_S)
     assert "result" in box or box["error"].error == "cancelled"
 

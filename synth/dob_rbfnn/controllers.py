@@ -47,7 +47,7 @@ N_INPUTS = 3                   # (x1_j, x2_j, alpha1dot_j)
 
 def saturate(tau_n_m: np.ndarray, s_max_n_m: float) -> np.ndarray:
     """Sat of eq. 5: tau clipped to [-S_max, S_max] joint by joint."""
-    return np.clip(tau_n_m, -s_max_n_m, s_max_n_m)
+    return np.minimum(np.maximum(tau_n_m, -s_max_n_m), s_max_n_m)   # np.clip's result, without its wrapper
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,13 +145,16 @@ class Rbfnn:
         self._kd_over_mv = gains.disturbance_gain / gains.virtual_inertia
         self._s = np.empty((n, lattice.nodes))           # work areas: no allocation per sample
         self._ds = np.empty((n, lattice.nodes))
+        self._inputs = np.empty((n, N_INPUTS))
         self._leak = 1.0 - dt_s * gains.gamma * gains.sigma
         self.last = {}
 
     def __call__(self, q, qd, ref) -> np.ndarray:
         g = self.g
         z1, alpha1, z2, alpha1_dot = errors(q, qd, ref, g.k1)
-        s = self.lattice.basis(np.column_stack([q, qd, alpha1_dot]), out=self._s)
+        inputs = self._inputs                                           # Z_j = (x1_j, x2_j, alpha1dot_j)
+        inputs[:, 0], inputs[:, 1], inputs[:, 2] = q, qd, alpha1_dot
+        s = self.lattice.basis(inputs, out=self._s)
         network = np.einsum("jk,jk->j", self.weights, s)             # What_j' S_j
         d_hat = self.z3_hat + g.disturbance_gain * z2 if self.observer else 0.0 * z2   # (28)
         tau = -z1 - g.k2 * z2 - d_hat + network                        # (45), C_v = 0

@@ -259,6 +259,7 @@ class ClosedChain:
         self._prox = pin.ProximalSettings(1e-12, 1e-12, 1)
         self.last_error_max = 0.0       # |phi| before the last restore (the drift of one step)
         self.corrections = 0            # repeated Gauss-Newton steps taken by restore()
+        self._restore_rhs = np.empty((6, 2))   # the right-hand sides of restore(), reused
 
     # -- dynamics --------------------------------------------------------------------------------
 
@@ -334,11 +335,14 @@ class ClosedChain:
             pin.computeJointJacobians(m, d, q)          # joint placements and Jacobians at q
             err = self._grasp_error_from_joints()
             if _ == 0:
-                self.last_error_max = float(np.max(np.abs(err)))
-            elif np.max(np.abs(err)) <= POSITION_TOL:
+                self.last_error_max = float(np.abs(err).max())
+            elif np.abs(err).max() <= POSITION_TOL:
                 break
             a = spatial_jacobian(m, d, self.right_id) - spatial_jacobian(m, d, self.left_id)
-            step = _spd_solve(a @ a.T, np.column_stack([d.oMf[self.right_id].action @ err, a @ qd]))
+            rhs = self._restore_rhs                     # [Ad(T_R) phi, A qd]: a work area, no allocation
+            np.matmul(d.oMf[self.right_id].action, err, out=rhs[:, 0])
+            np.matmul(a, qd, out=rhs[:, 1])
+            step = _spd_solve(a @ a.T, rhs)
             q = q - a.T @ step[:, 0]
             qd = qd - a.T @ step[:, 1]
             if self.last_error_max <= POSITION_TOL:

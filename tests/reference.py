@@ -55,3 +55,19 @@ def solver_constraint_matrix(constraint, backend: str) -> np.ndarray:
         side = lambda e: np.atleast_2d(np.array(getattr(e, "np", e), dtype=float))  # noqa: E731
         value = side(native.smaller) - side(native.greater)
     return 0.5 * (value + value.T)
+
+
+def assert_numpy_equals_solver(program, build, values, backend: str, params=None) -> dict:
+    """The numpy evaluation of a written-once statement at the solver's values equals, constraint
+    by constraint, the matrix the solver was given (to 1e-9 of its scale); returns the numpy
+    matrices by constraint name, for further checks."""
+    from synth import lmi
+
+    numpy_matrices = lmi.evaluate(build, values) if params is None else lmi.evaluate(build, values, params)
+    constraints = program.statement.constraints
+    assert [c.name for c in constraints] == list(numpy_matrices)
+    for c in constraints:
+        native = solver_constraint_matrix(c, backend)
+        scale = max(1.0, float(np.abs(native).max()))
+        assert np.allclose(numpy_matrices[c.name], native, rtol=0, atol=1e-9 * scale), c.name
+    return numpy_matrices

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from problems.catalog import resolve
-from reference import solver_constraint_matrix
+from reference import assert_numpy_equals_solver
 from synth import lmi, proof, riccati
 from synth.backends import SolveOptions, check_backend
 from synth.pipeline import normalise
@@ -26,13 +26,7 @@ def test_numpy_evaluation_equals_the_solvers_constraint_matrix(backend, gamma_fi
     program = lmi.program(backend, build, solver)
     solution = program.solve()
     assert solution.values is not None and solution.report.status == "optimal"
-    numpy_matrices = lmi.evaluate(build, solution.values)
-    constraints = program.statement.constraints
-    assert [c.name for c in constraints] == list(numpy_matrices)
-    for c in constraints:
-        native = solver_constraint_matrix(c, backend)
-        scale = max(1.0, float(np.abs(native).max()))
-        assert np.allclose(numpy_matrices[c.name], native, rtol=0, atol=1e-9 * scale), c.name
+    assert_numpy_equals_solver(program, build, solution.values, backend)
 
 
 def test_algebra_agrees_across_routes():

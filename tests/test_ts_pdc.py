@@ -11,7 +11,7 @@ import copy
 import numpy as np
 import pytest
 from reference import are_feasible as riccati_feasible, are_gamma_bisection
-from reference import solver_constraint_matrix as native_matrix
+from reference import assert_numpy_equals_solver
 
 from problems.catalog import scenario as catalog_scenario, solve
 from problems.zerar_pdc import eq31_model, pdc_example_spec
@@ -296,13 +296,7 @@ def test_numpy_evaluation_equals_the_solvers_constraint_matrices(backend, progra
     prog = lmi.program(backend, build, solver)
     solution = prog.solve(params)
     assert solution.report.status == "optimal" and solution.values is not None
-    numpy_matrices = lmi.evaluate(build, solution.values, params)
-    constraints = prog.statement.constraints
-    assert [c.name for c in constraints] == list(numpy_matrices)
-    for c in constraints:
-        native = native_matrix(c, backend)
-        scale = max(1.0, float(np.abs(native).max()))
-        assert np.allclose(numpy_matrices[c.name], native, rtol=0, atol=1e-9 * scale), c.name
+    assert_numpy_equals_solver(prog, build, solution.values, backend, params)
     if program == "min-gamma":
         return      # X may be near singular at the infimum: the congruence below needs X^-1
     # and the re-check's Upsilon (P-form) is the program's (X-form) under diag(P, I, I)

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 import pytest
-from reference import solver_constraint_matrix
+from reference import assert_numpy_equals_solver, solver_constraint_matrix
 import scipy.linalg
 import scipy.optimize
 
@@ -363,13 +363,9 @@ def test_numpy_evaluation_equals_the_solvers_constraint_matrix(design_data, back
     options = robot_ofb.PICOS_CVXOPT_OPTIONS if backend == "picos" else {}
     solution = program.solve(params, **options)
     assert solution.report.status == "optimal" and solution.values is not None
-    numpy_matrices = lmi.evaluate(build, solution.values, params)
-    constraints = program.statement.constraints
-    assert [c.name for c in constraints] == list(numpy_matrices)
-    for c in constraints:
-        native = solver_constraint_matrix(c, backend)
-        scale = max(1.0, float(np.abs(native).max()))
-        assert np.allclose(numpy_matrices[c.name], native, rtol=0, atol=1e-9 * scale), c.name
+    numpy_matrices = assert_numpy_equals_solver(program, build, solution.values, backend, params)
+    for c in program.statement.constraints:
+        scale = max(1.0, float(np.abs(solver_constraint_matrix(c, backend)).max()))
         assert max_eig(numpy_matrices[c.name]) <= 1e-6 * scale, c.name        # and it holds there
 
 

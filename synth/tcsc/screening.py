@@ -572,6 +572,17 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
         solved = np.zeros(ks.size, dtype=bool)
         exact_losses: list[float] = []
         solved_here, unsolved, worst, fallback = [], 0, -math.inf, False
+
+        def place(i):
+            """The exact placement of row i (tier 3), counted and reported."""
+            nonlocal decided
+            result = place_on_branch(context, int(ks[i]), zone, base_adm)
+            solved[i] = True
+            solved_here.append(result)
+            decided += 1
+            if progress is not None:
+                progress("placement", decided, total)
+            return result
         while True:
             threshold = sorted(exact_losses)[keep - 1] if len(exact_losses) >= keep else math.inf
             open_rows = np.flatnonzero(~solved & (bound < threshold))
@@ -593,12 +604,7 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
                 bound[rows] = bound_of(rows)
                 refine_s += time.perf_counter() - t_refine
                 continue
-            result = place_on_branch(context, int(ks[i]), zone, base_adm)
-            solved[i] = True
-            solved_here.append(result)
-            decided += 1
-            if progress is not None:
-                progress("placement", decided, total)
+            result = place(i)
             if not result.solved:
                 unsolved += 1
                 continue
@@ -612,13 +618,7 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
                 break
         if fallback:
             for i in np.flatnonzero(~solved):
-                result = place_on_branch(context, int(ks[i]), zone, base_adm)
-                solved[i] = True
-                solved_here.append(result)
-                decided += 1
-                if progress is not None:
-                    progress("placement", decided, total)
-                unsolved += not result.solved
+                unsolved += not place(i).solved
         rest = np.flatnonzero(~solved)
         decided += rest.size
         if progress is not None:

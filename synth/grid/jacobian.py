@@ -14,7 +14,7 @@ and the Jacobian of the Newton state x = [theta_pv; theta_pq; |V|_pq] is
 Both derivative matrices share Y_bus's sparsity pattern, so they are computed on Y_bus's CSR
 data arrays, and the Jacobian's pattern (a gather of those entries) is built once per bus
 classification (`_JacobianPattern`). `factorise_jacobian` returns a `JacobianFactor`: one sparse
-LU (SuperLU) that solves J s = r for the Newton step and J^T lambda = g for an adjoint
+LU (KLU) that solves J s = r for the Newton step and J^T lambda = g for an adjoint
 (`synth.grid.sensitivity.loss_sensitivity`), so a Jacobian factorised once serves both.
 """
 from __future__ import annotations
@@ -22,9 +22,10 @@ from __future__ import annotations
 import dataclasses
 import threading
 
+import kvxopt
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
+from kvxopt import klu
 
 from synth.grid.admittance import PatternCache
 
@@ -95,12 +96,10 @@ def dsbus_dv(ybus: sp.csr_matrix, v: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_
             sp.csr_matrix((d_vm, ybus.indices, ybus.indptr), shape=shape))
 
 
-# SuperLU settings for the Newton step. The Jacobian is structurally symmetric, so the
-# fill-reducing order is a minimum-degree order of J + J^T, computed ONCE per pattern and then
-# applied by the gather itself (every later factorisation is told NATURAL: no re-ordering);
-# threshold pivoting prefers the diagonal unless it is 100x smaller than the column's largest.
-_LU_OPTIONS = {"SymmetricMode": True}
-_DIAG_PIVOT_THRESHOLD = 0.01
+# The sparse LU is KLU (SuiteSparse, through kvxopt), the LU made for circuit matrices: a
+# block-triangular form and an AMD order chosen once per pattern (`klu.symbolic`), then a
+# numeric factorisation per Newton step. On the PEGASE 2869 Jacobian (5.2k x 5.2k) it factorises
+# in about a third of SuperLU's time and solves in a tenth (docs/powerflow.md, section 3).
 
 
 class _JacobianPattern:
@@ -108,8 +107,8 @@ class _JacobianPattern:
 
     Entry (r, c) of Y_bus's pattern feeds J11 (r in pvpq, c in pvpq, Re dS/dtheta), J12
     (r in pvpq, c in pq, Re dS/d|V|), J21 (r in pq, c in pvpq, Im dS/dtheta) and J22 (r in pq,
-    c in pq, Im dS/d|V|). The gathers, the CSR order, and (at the first solve) a fill-reducing
-    symmetric permutation with its CSC order are computed once.
+    c in pq, Im dS/d|V|). The gathers, the CSR order, the CSC order and (at the first
+    factorisation) KLU's symbolic analysis are computed once.
     """
 
     def __init__(self, ybus: sp.csr_matrix, pvpq: np.ndarray, pq: np.ndarray):
@@ -136,8 +135,10 @@ class _JacobianPattern:
         counts = np.bincount(self.j_rows, minlength=self.size)
         self.indptr = np.r_[0, np.cumsum(counts)].astype(np.int32)
         self.pvpq, self.pq = pvpq, pq
-        self.permutation = None          # q: the permuted matrix is B[i, j] = J[q[i], q[j]]
-        self.lock = threading.Lock()     # the cached pattern's matrix is refilled in place
+        self.csc_order = np.lexsort((self.j_rows, self.j_cols))
+        self.symbolic = None             # KLU's analysis of the pattern, at the first factorisation
+        self.klu_matrix = None           # one kvxopt matrix whose values each factorisation refills
+        self.lock = threading.Lock()     # ... so one factorisation at a time
 
     def raw_values(self, ybus: sp.csr_matrix, v: np.ndarray) -> np.ndarray:
         d_va, d_vm = _dsbus_dv_data(ybus, self.rows, self.diag_pos, v)
@@ -149,60 +150,55 @@ class _JacobianPattern:
         return sp.csr_matrix((self.raw_values(ybus, v)[self.order], self.indices, self.indptr),
                              shape=(self.size, self.size))
 
-    def _choose_permutation(self, raw: np.ndarray) -> None:
-        first = sp.csc_matrix((raw, (self.j_rows, self.j_cols)), shape=(self.size, self.size))
-        try:
-            lu = spla.splu(first, permc_spec="MMD_AT_PLUS_A",
-                           diag_pivot_thresh=_DIAG_PIVOT_THRESHOLD, options=_LU_OPTIONS)
-            # SuperLU's perm_c sends column j to position perm_c[j]; the gather needs its inverse
-            position = lu.perm_c
-        except RuntimeError:             # singular at the start point: keep the natural order
-            position = np.arange(self.size)
-        self.permutation = np.argsort(position)
-        p_rows, p_cols = position[self.j_rows], position[self.j_cols]
-        self.csc_order = np.lexsort((p_rows, p_cols))
-        self.csc_indices = p_rows[self.csc_order].astype(np.int32)
-        self.csc_indptr = np.r_[0, np.cumsum(np.bincount(p_cols, minlength=self.size))].astype(np.int32)
-        # one matrix object whose data array is overwritten at each step (same structure)
-        self.permuted = sp.csc_matrix((raw[self.csc_order], self.csc_indices, self.csc_indptr),
-                                      shape=(self.size, self.size))
-
     def factorise(self, ybus: sp.csr_matrix, v: np.ndarray) -> "JacobianFactor":
-        """One sparse LU (SuperLU) of the symmetrically permuted J(v); RuntimeError if singular."""
-        raw = self.raw_values(ybus, v)
+        """One sparse LU (KLU) of J(v); RuntimeError if J is singular."""
+        values = kvxopt.matrix(self.raw_values(ybus, v)[self.csc_order])
         with self.lock:
-            if self.permutation is None:
-                self._choose_permutation(raw)
-            np.take(raw, self.csc_order, out=self.permuted.data)
-            lu = spla.splu(self.permuted, permc_spec="NATURAL",
-                           diag_pivot_thresh=_DIAG_PIVOT_THRESHOLD, options=_LU_OPTIONS)
-        return JacobianFactor(lu, self.permutation, self.pvpq, self.pq, np.array(v, dtype=complex))
+            if self.klu_matrix is None:
+                self.klu_matrix = kvxopt.spmatrix(values, kvxopt.matrix(self.j_rows[self.csc_order]),
+                                                  kvxopt.matrix(self.j_cols[self.csc_order]),
+                                                  (self.size, self.size))
+                self.symbolic = klu.symbolic(self.klu_matrix)
+            else:
+                self.klu_matrix.V = values
+            try:
+                numeric = klu.numeric(self.klu_matrix, self.symbolic)
+            except ArithmeticError as exc:
+                raise RuntimeError(f"Factor is exactly singular ({exc})") from None
+        return JacobianFactor(self.klu_matrix, self.symbolic, numeric, self.pvpq, self.pq,
+                              np.array(v, dtype=complex))
 
 
 @dataclasses.dataclass(frozen=True)
 class JacobianFactor:
     """The LU of the Newton Jacobian J at the voltage `v`, for the classification (pvpq, pq).
 
-    SuperLU factorised B = P J P^T with B[i, j] = J[q[i], q[j]] (q = `permutation`). Then
-    J s = r is B (P s) = P r, and J^T y = r is B^T (P y) = P r: both solves use the one LU.
+    KLU's numeric factorisation holds its own L and U: `matrix` (the pattern's, refilled by later
+    factorisations) only gives the solves their size and type. J s = r and J^T y = r both use it.
     """
-    lu: spla.SuperLU
-    permutation: np.ndarray
+    matrix: object
+    symbolic: object
+    numeric: object
     pvpq: np.ndarray
     pq: np.ndarray
     v: np.ndarray
 
+    def _solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
+        rhs = np.asarray(rhs, dtype=float)
+        if rhs.size == 0:
+            return rhs.copy()
+        work = kvxopt.matrix(rhs if rhs.ndim == 2 else rhs[:, None])
+        klu.solve(self.matrix, self.symbolic, self.numeric, work, trans)
+        solution = np.array(work)
+        return solution if rhs.ndim == 2 else solution[:, 0]
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """J^-1 rhs, in the order [theta_pvpq, |V|_pq]."""
-        solution = np.empty_like(rhs)
-        solution[self.permutation] = self.lu.solve(rhs[self.permutation])
-        return solution
+        """J^-1 rhs, in the order [theta_pvpq, |V|_pq]; rhs a vector or columns."""
+        return self._solve(rhs, "N")
 
     def solve_transposed(self, rhs: np.ndarray) -> np.ndarray:
         """J^-T rhs (an adjoint solve), in the same order."""
-        solution = np.empty_like(rhs)
-        solution[self.permutation] = self.lu.solve(rhs[self.permutation], trans="T")
-        return solution
+        return self._solve(rhs, "T")
 
     def matches(self, v: np.ndarray, pvpq: np.ndarray, pq: np.ndarray) -> bool:
         """Whether this is the Jacobian at voltage `v` for the classification (pvpq, pq)."""
@@ -250,7 +246,7 @@ def factorise_jacobian(ybus: sp.csr_matrix, v: np.ndarray, pvpq: np.ndarray, pq:
     Raises
     ------
     RuntimeError
-        SuperLU's "Factor is exactly singular".
+        "Factor is exactly singular" (KLU found J singular).
     """
     pattern, ybus = _pattern_of(ybus, pvpq, pq)
     return pattern.factorise(ybus, np.asarray(v, dtype=complex))

@@ -141,7 +141,7 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         iterations += 1
         try:
             dx = -pattern.factorise(ybus, v).solve(f)
-        except RuntimeError as exc:      # SuperLU: "Factor is exactly singular"
+        except RuntimeError as exc:      # KLU: "Factor is exactly singular"
             return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
                                 reason=f"singular Jacobian ({exc}); an island without a slack bus?")
         va[pvpq] += dx[:n_pvpq]

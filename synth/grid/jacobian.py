@@ -187,9 +187,11 @@ class JacobianFactor:
         rhs = np.asarray(rhs, dtype=float)
         if rhs.size == 0:
             return rhs.copy()
-        work = kvxopt.matrix(rhs if rhs.ndim == 2 else rhs[:, None])
+        # kvxopt reads a Fortran-ordered buffer without an element-wise copy, and its result is
+        # returned as a (Fortran-ordered) numpy view of the solved work matrix
+        work = kvxopt.matrix(np.asfortranarray(rhs if rhs.ndim == 2 else rhs[:, None]))
         klu.solve(self.matrix, self.symbolic, self.numeric, work, trans)
-        solution = np.array(work)
+        solution = np.asarray(work)
         return solution if rhs.ndim == 2 else solution[:, 0]
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:

@@ -61,7 +61,9 @@ LOCAL_ITERATIONS = 8
 @dataclasses.dataclass(frozen=True)
 class ScreeningBase:
     """The base point every prediction starts from: the solved grid, its Jacobian's inverse
-    (dense, state rows x equation columns) and the base adjoint of the losses (pu)."""
+    (dense, state rows x equation columns; `inverse_t` is its transpose, stored row by row, so
+    that the columns J0^-1 E of a batch of branches are one contiguous gather) and the base
+    adjoint of the losses (pu)."""
     grid: Grid
     admittance: Admittance
     v: np.ndarray
@@ -71,6 +73,7 @@ class ScreeningBase:
     adjoint: np.ndarray
     losses_mw: float
     factor: object = dataclasses.field(default=None, repr=False)    # the LU of J0 (JacobianFactor)
+    inverse_t: np.ndarray = dataclasses.field(default=None, repr=False)
 
 
 def jacobian_inverse(factor, size: int, batch: int = INVERSE_BATCH) -> np.ndarray:
@@ -115,7 +118,7 @@ def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: State
     sensitivity = loss_sensitivity(grid, admittance, v, factor, positions=positions)
     inverse = jacobian_inverse(factor, positions.size)
     return ScreeningBase(grid, admittance, np.asarray(v), sbus, positions, inverse,
-                         sensitivity.adjoint, sensitivity.losses_mw, factor)
+                         sensitivity.adjoint, sensitivity.losses_mw, factor, np.ascontiguousarray(inverse.T))
 
 
 def _change_powers(change, v_f, v_t):
@@ -178,7 +181,8 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     index = np.where(valid, rows, 0)
     mask2 = valid[:, :, None] & valid[:, None, :]
     block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
-    columns = inverse[:, index.reshape(-1)].reshape(pos.size, m, 4)                         # J0^-1 E
+    inverse_t = base.inverse_t if base.inverse_t is not None else np.ascontiguousarray(inverse.T)
+    columns_t = inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                       # (J0^-1 E)'
     inverse_rows = inverse[index.reshape(-1), :].reshape(m, 4, pos.size)                    # E' J0^-1
 
     # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]
@@ -198,25 +202,38 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     w = np.linalg.solve(system, rho[:, :, None])[:, :, 0]                                    # one step
     n_pvpq = pos.pvpq.size
     cols = np.arange(q_count)
+    shunt = np.flatnonzero(grid.gs_pu)
+    va0, vm0 = np.angle(v0), np.abs(v0)
+
+    def along_columns(combination):
+        """J0^-1 E c for every pair (c: (q, 4)), as (n_state, q): one batched matrix product
+        per branch, (p, 4) @ (4, n_state), then the pairs as columns."""
+        per_branch = np.matmul(combination.reshape(m, p, 4), columns_t)                   # (m, p, n)
+        return per_branch.reshape(q_count, pos.size).T
+
     offset = np.zeros((pos.size, q_count))          # z = z0 + offset - J0^-1 E w
     for outer in range(outer_iterations + 1):
         if local_iterations > 0:
             w = _local_newton(base, fq, tq, change, index_q, valid_q, block_q, w, local_iterations,
                               offset=offset if outer else None)
         # the whole state, every pair a column
-        dz = offset - np.einsum("nma,mpa->nmp", columns, w.reshape(m, p, 4)).reshape(pos.size, q_count)
-        va = np.repeat(np.angle(v0)[:, None], q_count, axis=1)
-        vm = np.repeat(np.abs(v0)[:, None], q_count, axis=1)
+        dz = offset - along_columns(w)
+        va = np.repeat(va0[:, None], q_count, axis=1)
+        vm = np.repeat(vm0[:, None], q_count, axis=1)
         va[pos.pvpq] += dz[:n_pvpq]
         vm[pos.pq] += dz[n_pvpq:]
-        v1 = vm * np.exp(1j * va)
+        v1 = np.empty((grid.n_bus, q_count), dtype=complex)
+        v1.real = vm * np.cos(va)               # cos and sin of real arrays: about half the
+        v1.imag = vm * np.sin(va)               # time of the complex exp
         v1_f, v1_t = v1[fq, cols], v1[tq, cols]
         current = adm.ybus @ v1
         current[fq, cols] += change.ff * v1_f + change.ft * v1_t
         current[tq, cols] += change.tf * v1_f + change.tt * v1_t
         s1 = v1 * np.conj(current)
-        mismatch = s1 - base.sbus[:, None]
-        f1 = np.concatenate((mismatch.real[pos.pvpq], mismatch.imag[pos.pq]), axis=0)      # (n_state, q)
+        s1 -= base.sbus[:, None]                # the mismatch, in place
+        f1 = np.empty((pos.size, q_count))
+        np.take(s1.real, pos.pvpq, axis=0, out=f1[:n_pvpq])
+        np.take(s1.imag, pos.pq, axis=0, out=f1[n_pvpq:])                                    # (n_state, q)
         if outer == outer_iterations:
             break
         # chord step on the whole system: J_k(z0)^-1 f1 by Woodbury around J0's LU
@@ -224,10 +241,12 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
         solved = base.factor.solve(np.where(finite, f1, 0.0))
         local = np.where(valid_q, solved[index_q, cols[:, None]], 0.0)
         corrected = np.linalg.solve(system, np.einsum("qab,qb->qa", jac, local)[:, :, None])[:, :, 0]
-        delta = solved - np.einsum("nma,mpa->nmp", columns, corrected.reshape(m, p, 4)).reshape(pos.size, q_count)
+        delta = solved - along_columns(corrected)
         offset = offset - np.where(finite, delta, 0.0)
-    # series losses = net injection minus shunt conductance (the charging is lossless)
-    losses_1 = s1.real.sum(axis=0) - (grid.gs_pu[:, None] * np.abs(v1) ** 2).sum(axis=0)
+    # series losses = net injection minus shunt conductance (the charging is lossless); s1 holds
+    # the mismatch S - S_spec, so the injection is its sum plus that of S_spec
+    losses_1 = (s1.real.sum(axis=0) + base.sbus.real.sum()
+                - (grid.gs_pu[shunt, None] * vm[shunt] ** 2).sum(axis=0))
 
     # the compensated adjoint at z0: lambda_k = lambda0 + J0^-T E u
     lam0 = base.adjoint
@@ -238,7 +257,9 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     rhs = np.einsum("qab,qb->qa", jac_t, lam_e + np.einsum("qab,qb->qa", block_t, h))
     u = h - np.linalg.solve(eye + jac_t @ block_t, rhs[:, :, None])[:, :, 0]
     u = np.where(valid_q, u, 0.0)
-    rows_f1 = np.einsum("man,nmp->mpa", inverse_rows, f1.reshape(pos.size, m, p)).reshape(q_count, 4)
+    # E' J0^-1 f1 per pair: (4, n_state) @ (n_state, p) per branch
+    rows_f1 = np.matmul(inverse_rows, f1.reshape(pos.size, m, p).transpose(1, 0, 2))        # (m, 4, p)
+    rows_f1 = rows_f1.transpose(0, 2, 1).reshape(q_count, 4)
     correction = lam0 @ f1 + np.sum(u * rows_f1, axis=1)
     estimate = (losses_1 - correction) * grid.base_mva
     residual = np.max(np.abs(f1), axis=0)

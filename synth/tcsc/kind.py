@@ -337,7 +337,7 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
         if _screens(spec, len(tasks)):
             results, reports, timings = place_screened(
                 context, candidates, [spec.zone(name) for name in spec.place_in_zones], keep=SCREENING_KEEP,
-                progress=progress)
+                jobs=min(max(1, options.jobs), MAX_JOBS), progress=progress)
             screening_report = {"zones": [r.to_dict() for r in reports], **timings, "keep": SCREENING_KEEP,
                                 "kappa": SCREENING_KAPPA, "floor_mw": SCREENING_FLOOR_MW,
                                 "exact_nlps": sum(r.exact for r in reports),

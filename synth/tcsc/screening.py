@@ -467,6 +467,8 @@ FLOOR_MW = 1e-6
 REFINE_RESIDUAL_PU = 1e-6
 OUTER_ITERATIONS = 2
 REFINE_BATCH = 32
+# exact NLPs per worker and round when the placement runs on several workers
+EXACT_ROUND = 4
 # The exact NLPs of the screened placement stop a power flow whose mismatch exceeds this (pu on
 # baseMVA): the runs that never converge oscillate at 1e1-1e5 pu for all NR_MAX_ITER steps. At
 # 1e3 pu one PEGASE 2869 pair (2538-6397, "inductive" zone) was stopped at 1.87e3 pu after 2
@@ -510,7 +512,66 @@ def bounds_mw(prediction: ZonePrediction, base_mva: float, kappa: float = KAPPA,
     return np.where(np.isfinite(bound), bound, -np.inf)
 
 
-def place_screened(context, candidates, zones, *, keep: int = 1,
+class _Workers:
+    """Where the screening's independent pieces of work run: in this process (`jobs` = 1), or
+    in `jobs` forked worker processes that inherit the screening base (J0^-1, hundreds of MB on
+    a large grid) and the placement context from the parent's memory instead of receiving them
+    pickled. Each call returns its results in the order of its tasks."""
+
+    def __init__(self, base: ScreeningBase, context, base_adm: Admittance, jobs: int):
+        self.base, self.context, self.base_adm = base, context, base_adm
+        self.jobs = max(1, int(jobs))
+        self.pool = None
+        if self.jobs > 1:
+            import concurrent.futures
+            import multiprocessing
+            methods = multiprocessing.get_all_start_methods()
+            if "fork" in methods:
+                self.pool = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"),
+                    initializer=_adopt_worker_state, initargs=(base, context, base_adm))
+            else:                        # no fork: the work stays in this process
+                self.jobs = 1
+
+    def predict(self, tasks: list[tuple[np.ndarray, np.ndarray, int]]) -> list[Prediction]:
+        """`predict(base, branches, x_added_pu, outer_iterations=outer)` for each task."""
+        if self.pool is None:
+            return [predict(self.base, b, x, outer_iterations=o) for b, x, o in tasks]
+        return list(self.pool.map(_predict_in_worker, tasks))
+
+    def place(self, tasks: list[tuple[int, TcscZone]]) -> list:
+        """`place_on_branch(context, k, zone, base_adm)` for each task."""
+        from synth.tcsc.placement import place_on_branch
+        if self.pool is None:
+            return [place_on_branch(self.context, int(k), zone, self.base_adm) for k, zone in tasks]
+        return list(self.pool.map(_place_in_worker, tasks))
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(cancel_futures=True)
+
+
+# What a forked worker of `_Workers` inherited: set once by the pool's initializer in the
+# worker process itself, never in the parent.
+_WORKER_STATE: dict = {}
+
+
+def _adopt_worker_state(base, context, base_adm) -> None:
+    _WORKER_STATE.update(base=base, context=context, base_adm=base_adm)
+
+
+def _predict_in_worker(task):
+    branches, x_added, outer = task
+    return predict(_WORKER_STATE["base"], branches, x_added, outer_iterations=outer)
+
+
+def _place_in_worker(task):
+    from synth.tcsc.placement import place_on_branch
+    k, zone = task
+    return place_on_branch(_WORKER_STATE["context"], int(k), zone, _WORKER_STATE["base_adm"])
+
+
+def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
                    progress: Callable[[str, int, int], None] | None = None):
     """The placement of every zone by screening: predictions for all candidates, exact NLPs
     (`synth.tcsc.placement.place_on_branch`) in ascending order of the optimistic bound until
@@ -527,6 +588,11 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
     zones : sequence of TcscZone
     keep : int
         How many of the best pairs per zone the stop rule guarantees (1: the best).
+    jobs : int
+        Processes: the prediction batches, the chord steps and the exact NLPs are spread over
+        `jobs` forked workers. With more than one, the next EXACT_ROUND * `jobs` pairs in the
+        order of the bound are solved exactly at once, so a few more pairs may be solved than the
+        stop rule needs; the pairs it needs, and so the optimum, are the same.
     progress : callable, optional
         progress(stage, done, total): stage "screening" over the prediction batches of all
         zones, then "placement" over all (branch, zone) pairs (a pair is done when solved
@@ -536,11 +602,11 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
     -------
     tuple
         (list of BranchPlacement solved exactly, list of ScreeningReport, timings dict with
-        inverse_s, prediction_s, exact_s).
+        inverse_s, prediction_s, refine_s, exact_s).
     """
     import time
 
-    from synth.tcsc.placement import place_on_branch, solve_compensated
+    from synth.tcsc.placement import solve_compensated
 
     start = time.perf_counter()
     # exact power flows whose mismatch leaves DIVERGENCE_PU stop there as unsolved
@@ -552,17 +618,41 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
     positions = flow.positions if flow.positions is not None else state_positions(grid)
     base = screening_base(grid, flow.v, flow.sbus, positions, context.x_base_pu)
     inverse_s = time.perf_counter() - start
+    workers = _Workers(base, context, base_adm, jobs)
+    try:
+        return _screen(context, base, workers, ks, zones, keep, progress, start, inverse_s)
+    finally:
+        workers.close()
 
-    batches = -(-ks.size // PREDICTION_BATCH)
-    x_points = []
-    predictions = []
-    for z, zone in enumerate(zones):
-        def batch_done(done, total, _z=z):
-            if progress is not None:
-                progress("screening", _z * batches + -(-done // PREDICTION_BATCH), batches * len(zones))
-        predictions.append(predict_zone(base, ks, zone, context.x_l_pu, context.x_c_pu, progress=batch_done))
+
+def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zones, keep: int,
+            progress, start: float, inverse_s: float):
+    """The body of `place_screened` once the base and the workers exist."""
+    import time
+
+    grid = context.grid
+    # tier 1: every (branch, zone) at the zone's ends and middle, in batches
+    x_points, tasks = [], []
+    for zone in zones:
         x_lo, x_hi = zone.reactance_range_pu(context.x_l_pu, context.x_c_pu)
         x_points.append(np.linspace(x_lo, x_hi, 5))
+        for first in range(0, ks.size, PREDICTION_BATCH):
+            chunk = ks[first:first + PREDICTION_BATCH]
+            tasks.append((chunk, np.repeat(x_points[-1][None, [0, 2, 4]], chunk.size, axis=0), 0))
+    batches = -(-ks.size // PREDICTION_BATCH)
+    results_1 = []
+    # the batches go to the workers in groups so that progress moves while they run
+    group = max(1, 2 * workers.jobs)
+    for first in range(0, len(tasks), group):
+        results_1.extend(workers.predict(tasks[first:first + group]))
+        if progress is not None:
+            progress("screening", len(results_1), batches * len(zones))
+    predictions = []
+    for z in range(len(zones)):
+        mine = results_1[z * batches:(z + 1) * batches]
+        losses = np.concatenate([r.losses_mw for r in mine]) if mine else np.zeros((0, 3))
+        residual = np.concatenate([r.residual_pu for r in mine]) if mine else np.zeros((0, 3))
+        predictions.append(ZonePrediction(ks, losses, _parabola_minimum(losses), np.max(residual, axis=1)))
     prediction_s = time.perf_counter() - start - inverse_s
     refine_s = 0.0
 
@@ -594,52 +684,60 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
         exact_losses: list[float] = []
         solved_here, unsolved, worst, fallback = [], 0, -math.inf, False
 
-        def place(i):
-            """The exact placement of row i (tier 3), counted and reported."""
+        def place(rows):
+            """The exact placements of `rows` (tier 3), on the workers, counted and reported."""
             nonlocal decided
-            result = place_on_branch(context, int(ks[i]), zone, base_adm)
-            solved[i] = True
-            solved_here.append(result)
-            decided += 1
+            placed = workers.place([(int(ks[i]), zone) for i in rows])
+            for i, result in zip(rows, placed):
+                solved[i] = True
+                solved_here.append(result)
+            decided += len(rows)
             if progress is not None:
                 progress("placement", decided, total)
-            return result
-        while True:
+            return placed
+        while not fallback:
             threshold = sorted(exact_losses)[keep - 1] if len(exact_losses) >= keep else math.inf
             open_rows = np.flatnonzero(~solved & (bound < threshold))
             if open_rows.size == 0:
                 break
             open_rows = open_rows[np.argsort(bound[open_rows], kind="stable")]
-            i = int(open_rows[0])
-            if not refined[i]:
-                # tier 2: the chord steps, for the next unrefined pairs in the order of the bound
+            # with several workers, EXACT_ROUND pairs each per round: the exact NLPs differ
+            # tenfold in cost (a diverging power flow runs all its iterations), and a round waits
+            # for its slowest
+            head = open_rows[:workers.jobs if workers.jobs == 1 else EXACT_ROUND * workers.jobs]
+            if refined[head[0]]:
+                head = head[:np.argmin(refined[head])] if not np.all(refined[head]) else head
+            else:
+                # tier 2: the chord steps, for the next unrefined pairs in the order of the
+                # bound, REFINE_BATCH of them per worker
                 t_refine = time.perf_counter()
-                rows = open_rows[~refined[open_rows]][:REFINE_BATCH]
-                result = predict(base, ks[rows], np.repeat(points[None, :], rows.size, axis=0),
-                                 outer_iterations=OUTER_ITERATIONS)
-                fine[rows] = result.losses_mw
-                losses[rows] = result.losses_mw[:, [0, 2, 4]]
-                residual[rows] = np.max(result.residual_pu, axis=1)
-                refined[rows] = True
+                rows = open_rows[~refined[open_rows]][:REFINE_BATCH * workers.jobs]
+                chunks = [rows[c:c + REFINE_BATCH] for c in range(0, rows.size, REFINE_BATCH)]
+                answers = workers.predict([(ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS)
+                                           for c in chunks])
+                for c, result in zip(chunks, answers):
+                    fine[c] = result.losses_mw
+                    losses[c] = result.losses_mw[:, [0, 2, 4]]
+                    residual[c] = np.max(result.residual_pu, axis=1)
+                    refined[c] = True
                 refined_count += rows.size
                 bound[rows] = bound_of(rows)
                 refine_s += time.perf_counter() - t_refine
                 continue
-            result = place(i)
-            if not result.solved:
-                unsolved += 1
-                continue
-            exact_losses.append(result.losses_mw)
-            estimate = estimate_of(np.array([i]))[0][0]
-            allowance = estimate - bound[i]
-            if np.isfinite(allowance) and allowance > 0:
-                worst = max(worst, (estimate - result.losses_mw) / allowance)
-            if result.losses_mw < bound[i]:
-                fallback = True
-                break
+            for i, result in zip(head, place(head)):
+                if not result.solved:
+                    unsolved += 1
+                    continue
+                exact_losses.append(result.losses_mw)
+                estimate = estimate_of(np.array([i]))[0][0]
+                allowance = estimate - bound[i]
+                if np.isfinite(allowance) and allowance > 0:
+                    worst = max(worst, (estimate - result.losses_mw) / allowance)
+                if result.losses_mw < bound[i]:
+                    fallback = True
         if fallback:
-            for i in np.flatnonzero(~solved):
-                unsolved += not place(i).solved
+            rest = np.flatnonzero(~solved)
+            unsolved += sum(not r.solved for r in place(rest))
         rest = np.flatnonzero(~solved)
         decided += rest.size
         if progress is not None:
@@ -650,5 +748,6 @@ def place_screened(context, candidates, zones, *, keep: int = 1,
             float(np.min(bound[rest])) if rest.size else math.inf, float(worst), fallback))
         results.extend(solved_here)
     timings = {"inverse_s": inverse_s, "prediction_s": prediction_s, "refine_s": refine_s,
-               "exact_s": time.perf_counter() - start - inverse_s - prediction_s - refine_s}
+               "exact_s": time.perf_counter() - start - inverse_s - prediction_s - refine_s,
+               "jobs": workers.jobs}
     return results, reports, timings

@@ -1,6 +1,7 @@
 """Benchmark: our Newton-Raphson power flow against PYPOWER's runpf and pandapower's runpp.
 
     python -m bench.bench_powerflow [--repeats N] [--cases case57,case118,case300]
+    python -m bench.bench_powerflow --lu [--repeats N]
 
 Every tool solves the SAME network, read from synth/grid/data (MATPOWER 8.1's files): PYPOWER
 gets the case dict built from our arrays; pandapower gets `from_ppc` of the pandapower-equivalent
@@ -21,6 +22,13 @@ What is timed (median of the repeats, after one untimed warm-up run):
              on identical Y_bus, S_bus and V0.
 Ratios are ours / peer: below 1 means we are faster. The size table runs ours on every shipped
 case (including the PEGASE grids) with the same stopping rule.
+
+With `--lu`: the sparse LU of the Newton Jacobian at each case's solution, KLU (kvxopt, what
+`synth.grid.jacobian` uses: one symbolic analysis per pattern, then `klu.numeric`) against
+SuperLU (`scipy.sparse.linalg.splu` with its best setting on these matrices, a minimum-degree
+order of J + J^T and SymmetricMode), on the same matrix in one run: the factorisation, one solve,
+and a 160-column solve (a batch of the screening's chord steps), median of the repeats, and the
+largest residual |J x - b| of each.
 """
 from __future__ import annotations
 
@@ -155,11 +163,63 @@ def size_table(repeats: int) -> list[dict]:
     return rows
 
 
+LU_CASES = ("case300", "case1354pegase", "case2869pegase")
+
+
+def compare_lu(name: str, repeats: int) -> dict:
+    """KLU (ours) against SuperLU on the Newton Jacobian of `name` at its solution."""
+    import scipy.sparse.linalg as spla
+
+    from synth.grid.cases import load_grid
+    from synth.grid.jacobian import factorise_jacobian, newton_jacobian
+    from synth.grid.sensitivity import state_positions
+
+    grid = load_grid(name)
+    result = pf.solve_power_flow(grid, tol_pu=TOL_PU)
+    admittance, positions = build_admittance(grid), state_positions(grid)
+    jacobian = newton_jacobian(admittance.ybus, result.v, positions.pvpq, positions.pq).tocsc()
+    rng = np.random.default_rng(0)
+    b, block = rng.standard_normal(jacobian.shape[0]), rng.standard_normal((jacobian.shape[0], 160))
+
+    def klu_factor():
+        return factorise_jacobian(admittance.ybus, result.v, positions.pvpq, positions.pq)
+
+    def superlu_factor():
+        return spla.splu(jacobian, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
+                         options={"SymmetricMode": True})
+
+    klu, superlu = klu_factor(), superlu_factor()
+    few = max(3, repeats // 4)
+    return {"case": name, "size": int(jacobian.shape[0]), "nnz": int(jacobian.nnz),
+            "klu_factor_s": _median_s(klu_factor, repeats), "superlu_factor_s": _median_s(superlu_factor, repeats),
+            "klu_solve_s": _median_s(lambda: klu.solve(b), repeats),
+            "superlu_solve_s": _median_s(lambda: superlu.solve(b), repeats),
+            "klu_solve160_s": _median_s(lambda: klu.solve(block), few),
+            "superlu_solve160_s": _median_s(lambda: superlu.solve(block), few),
+            "klu_residual": float(np.max(np.abs(jacobian @ klu.solve(b) - b))),
+            "superlu_residual": float(np.max(np.abs(jacobian @ superlu.solve(b) - b)))}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=20)
     parser.add_argument("--cases", default=",".join(RATIO_CASES))
+    parser.add_argument("--lu", action="store_true", help="KLU against SuperLU on the Newton Jacobians")
     args = parser.parse_args(argv)
+    if args.lu:
+        print(f"Sparse LU of the Newton Jacobian at the solution, median of {args.repeats} (ms)")
+        print(f"{'case':<16}{'J size':>7}{'nnz':>8}{'KLU fact':>10}{'SuperLU':>9}{'ratio':>7}"
+              f"{'KLU solve':>11}{'SuperLU':>9}{'ratio':>7}{'KLU 160':>9}{'SuperLU':>9}{'ratio':>7}")
+        for name in LU_CASES:
+            r = compare_lu(name, args.repeats)
+            ms = {k: v * 1e3 for k, v in r.items() if k.endswith("_s")}
+            print(f"{r['case']:<16}{r['size']:>7}{r['nnz']:>8}{ms['klu_factor_s']:>10.2f}{ms['superlu_factor_s']:>9.2f}"
+                  f"{r['klu_factor_s'] / r['superlu_factor_s']:>7.2f}{ms['klu_solve_s']:>11.3f}"
+                  f"{ms['superlu_solve_s']:>9.3f}{r['klu_solve_s'] / r['superlu_solve_s']:>7.2f}"
+                  f"{ms['klu_solve160_s']:>9.1f}{ms['superlu_solve160_s']:>9.1f}"
+                  f"{r['klu_solve160_s'] / r['superlu_solve160_s']:>7.2f}"
+                  f"   residual KLU {r['klu_residual']:.1e}, SuperLU {r['superlu_residual']:.1e}")
+        return 0
     logging.getLogger("pandapower").setLevel(logging.ERROR)
     warnings.simplefilter("ignore", FutureWarning)
 

@@ -2,7 +2,7 @@
 
     python -m bench.bench_tcsc [--repeats 5] [--case case57] [--json]
     python -m bench.bench_tcsc --multi [--devices 2 3 4] [--zone capacitive] [--repeats 3] [--json]
-    python -m bench.bench_tcsc --scale [--cases case57 case118 ...] [--exhaustive-up-to 400] [--json]
+    python -m bench.bench_tcsc --scale [--cases case57 ...] [--jobs 1 2] [--exhaustive-up-to 400] [--json]
 
 Measured in one run, on the catalog problem `lakdja-ieee57-tcsc`:
 - `synthesize` end to end (case load, base power flow, adjoint, every (branch, zone) NLP,
@@ -22,13 +22,14 @@ to 1e-12 pu (docs/tcsc.md, section 6).
 
 With `--scale`: the placement (every line, both of the paper's zones) against grid size, in one
 run per case: the screened placement (`synth.tcsc.screening.place_screened`: base LU and J0^-1,
-the predictions, the chord steps, the exact NLPs) and, for grids up to `--exhaustive-up-to`
-buses, the exhaustive one (`synth.tcsc.placement.place_all`, jobs = 1) on the same context, with
+the predictions, the chord steps, the exact NLPs) on each of `--jobs` worker counts and, for
+grids up to `--exhaustive-up-to` buses, the exhaustive one (`synth.tcsc.placement.place_all`,
+on the largest of `--jobs`) on the same context, with
 the ratio of their times, the NLP counts, and whether both found the same best branch, angle and
 losses per zone and the same verdict (solved or not) on every pair the screening solved exactly
 (docs/tcsc.md, section 10, the placement-time table). The default runs the exhaustive placement
-up to case300 (minutes); `--exhaustive-up-to 3000` adds PEGASE 1354 and 2869 (about 15 min and
-an hour more on this machine).
+up to case300 (a minute); `--exhaustive-up-to 3000` adds PEGASE 1354 and 2869 (about 4 and 12
+minutes more on this 2-core machine with `--jobs 1 2`).
 """
 from __future__ import annotations
 
@@ -154,7 +155,10 @@ def print_multi(summary: dict) -> None:
             print(f"{'':>2}  {setting:<12}  L(l-bfgs-b) - L(sqp), re-solved = {row[setting]['losses_difference_mw']:.3e} MW")
 
 
-def bench_scale(cases: list[str], exhaustive_up_to: int) -> dict:
+def bench_scale(cases: list[str], exhaustive_up_to: int, jobs: list[int], save_dir: str | None = None) -> dict:
+    import dataclasses
+    import os
+
     import numpy as np
 
     from synth.grid import powerflow as pf
@@ -167,15 +171,18 @@ def bench_scale(cases: list[str], exhaustive_up_to: int) -> dict:
         base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
         context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), 0.3, 0.1)
         lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
-        start = time.perf_counter()
-        screened, reports, timings = screening.place_screened(context, lines, device.PAPER_ZONES)
-        screened_s = time.perf_counter() - start
         row = {"case": case, "buses": grid.n_bus, "branches": grid.n_branch, "lines": len(lines),
-               "pairs": 2 * len(lines), "screened_s": screened_s, **timings,
-               "exact_nlps": sum(r.exact for r in reports), "exact_unsolved": sum(r.exact_unsolved for r in reports),
-               "refined": sum(r.refined for r in reports),
-               "worst_bound_ratio": max(r.worst_bound_ratio for r in reports),
-               "fallback": any(r.fallback for r in reports), "zones": {}}
+               "pairs": 2 * len(lines), "screened": {}, "zones": {}}
+        screened = None
+        for j in jobs:
+            start = time.perf_counter()
+            screened, reports, timings = screening.place_screened(context, lines, device.PAPER_ZONES, jobs=j)
+            row["screened"][j] = {
+                "screened_s": time.perf_counter() - start, **timings,
+                "exact_nlps": sum(r.exact for r in reports), "exact_unsolved": sum(r.exact_unsolved for r in reports),
+                "refined": sum(r.refined for r in reports),
+                "worst_bound_ratio": max(r.worst_bound_ratio for r in reports),
+                "fallback": any(r.fallback for r in reports)}
         best_screened = {}
         for zone in device.PAPER_ZONES:
             found = min((r for r in screened if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
@@ -184,9 +191,11 @@ def bench_scale(cases: list[str], exhaustive_up_to: int) -> dict:
                                        "losses_mw": found.losses_mw}
         if grid.n_bus <= exhaustive_up_to:
             start = time.perf_counter()
-            exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines])
+            exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines],
+                                             jobs=max(jobs))
             row["exhaustive_s"] = time.perf_counter() - start
-            row["ratio_screened_over_exhaustive"] = screened_s / row["exhaustive_s"]
+            row["exhaustive_jobs"] = max(jobs)
+            row["ratio_screened_over_exhaustive"] = row["screened"][max(jobs)]["screened_s"] / row["exhaustive_s"]
             verdict = {(r.branch, r.zone): r.solved for r in exhaustive}
             row["same_verdicts"] = all(verdict[(r.branch, r.zone)] == r.solved for r in screened)
             row["exhaustive_unsolved"] = sum(not r.solved for r in exhaustive)
@@ -196,22 +205,30 @@ def bench_scale(cases: list[str], exhaustive_up_to: int) -> dict:
                 row["zones"][zone.name]["exhaustive_best"] = f"{best.from_bus}-{best.to_bus}"
                 row["zones"][zone.name]["same_optimum"] = (found.branch, found.alpha_deg, found.losses_mw) == (
                     best.branch, best.alpha_deg, best.losses_mw)
+            if save_dir:
+                os.makedirs(save_dir, exist_ok=True)
+                with open(os.path.join(save_dir, f"exhaustive_{case}.json"), "w") as out:
+                    json.dump([{k: v for k, v in dataclasses.asdict(r).items()
+                                if isinstance(v, (int, float, str, bool))} for r in exhaustive], out)
         rows.append(row)
         print_scale_row(row)
-    return {"rows": rows, "exhaustive_up_to": exhaustive_up_to}
+    return {"rows": rows, "exhaustive_up_to": exhaustive_up_to, "jobs": jobs}
 
 
 def print_scale_row(row: dict) -> None:
     zones = "; ".join(f"{name} {z['best']} at {z['alpha_deg']:.4g} deg {z['losses_mw']:.4f} MW"
                       + (f" (exhaustive {z['exhaustive_best']}, same: {z['same_optimum']})" if "exhaustive_best" in z else "")
                       for name, z in row["zones"].items())
-    exhaustive = (f", exhaustive {row['exhaustive_s']:.1f} s (ratio {row['ratio_screened_over_exhaustive']:.3f}, "
-                  f"same verdicts {row['same_verdicts']})" if "exhaustive_s" in row else ", exhaustive not run")
+    exhaustive = (f", exhaustive {row['exhaustive_s']:.1f} s on {row['exhaustive_jobs']} jobs (ratio "
+                  f"{row['ratio_screened_over_exhaustive']:.3f}, same verdicts {row['same_verdicts']})"
+                  if "exhaustive_s" in row else ", exhaustive not run")
+    runs = "; ".join(
+        f"jobs {j}: {r['screened_s']:.1f} s (inverse {r['inverse_s']:.1f}, prediction {r['prediction_s']:.1f}, "
+        f"chord {r['refine_s']:.1f}, exact {r['exact_s']:.1f}; {r['exact_nlps']} exact NLPs, "
+        f"{r['exact_unsolved']} unsolved, {r['refined']} refined, worst bound ratio {r['worst_bound_ratio']:.3f})"
+        for j, r in row["screened"].items())
     print(f"{row['case']}: {row['buses']} buses, {row['lines']} lines, {row['pairs']} pairs; screened "
-          f"{row['screened_s']:.1f} s (inverse {row['inverse_s']:.1f}, prediction {row['prediction_s']:.1f}, "
-          f"chord {row['refine_s']:.1f}, exact {row['exact_s']:.1f}; {row['exact_nlps']} exact NLPs, "
-          f"{row['exact_unsolved']} unsolved, {row['refined']} refined, worst bound ratio "
-          f"{row['worst_bound_ratio']:.3f}){exhaustive}; {zones}", flush=True)
+          f"{runs}{exhaustive}; {zones}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -229,10 +246,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cases", nargs="+", default=["case57", "case118", "case300", "case1354pegase", "case2869pegase"])
     parser.add_argument("--exhaustive-up-to", type=int, default=400, metavar="BUSES",
                         help="run the exhaustive placement on grids up to this many buses")
+    parser.add_argument("--jobs", type=int, nargs="+", default=[1, 2],
+                        help="with --scale: the screened placement on each of these worker counts "
+                             "(the exhaustive one on the largest)")
+    parser.add_argument("--save-exhaustive", metavar="DIR", help="with --scale: write every exhaustive pair's result")
     args = parser.parse_args(argv)
 
     if args.scale:
-        summary = bench_scale(args.cases, args.exhaustive_up_to)
+        summary = bench_scale(args.cases, args.exhaustive_up_to, args.jobs, args.save_exhaustive)
         if args.json:
             print(json.dumps(summary, indent=2))
         return 0

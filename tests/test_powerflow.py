@@ -279,6 +279,40 @@ def test_dsbus_dv_and_jacobian_match_pypower_and_finite_differences():
         np.testing.assert_allclose(jac[:, column].toarray().ravel(), numeric, atol=1e-5)
 
 
+def test_klu_factor_solves_against_scipy_and_outlives_the_next_factorisation():
+    """The Jacobian's LU (KLU through kvxopt): J x = b, J^T y = b and a block of columns against
+    SciPy's own sparse solve on the same matrix; a factor keeps solving its own J after the
+    cached pattern has been refilled with another voltage's values (the pattern's matrix is
+    shared, the numeric factorisation is not)."""
+    import scipy.sparse.linalg as spla
+
+    from synth.grid.jacobian import factorise_jacobian
+    grid = grid_from_case(load_case("case118"))
+    adm = build_admittance(grid)
+    pvpq, pq = np.r_[grid.pv, grid.pq], grid.pq
+    base = solve_power_flow(grid)
+    rng = np.random.default_rng(11)
+    v_other = base.v * (1 + 0.02 * rng.standard_normal(grid.n_bus))
+    first = factorise_jacobian(adm.ybus, base.v, pvpq, pq)
+    second = factorise_jacobian(adm.ybus, v_other, pvpq, pq)
+    for factor, v in ((first, base.v), (second, v_other)):
+        jac = newton_jacobian(adm.ybus, v, pvpq, pq).tocsc()
+        b = rng.standard_normal(jac.shape[0])
+        block = rng.standard_normal((jac.shape[0], 7))
+        np.testing.assert_allclose(factor.solve(b), spla.spsolve(jac, b), rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(factor.solve_transposed(b), spla.spsolve(jac.T.tocsc(), b), rtol=1e-9, atol=1e-11)
+        np.testing.assert_allclose(jac @ factor.solve(block), block, atol=1e-10)
+        assert factor.solve(b).shape == b.shape and factor.solve(block).shape == block.shape
+
+
+def test_klu_factor_reports_a_singular_jacobian():
+    from synth.grid.jacobian import factorise_jacobian
+    grid = grid_from_case(load_case("case57"))
+    adm = build_admittance(grid)
+    with pytest.raises(RuntimeError, match="singular"):
+        factorise_jacobian(adm.ybus, np.zeros(grid.n_bus, dtype=complex) + 1e-300, np.r_[grid.pv, grid.pq], grid.pq)
+
+
 def test_dybus_dx_matches_finite_difference():
     grid = grid_from_case(load_case("case57"))
     adm = build_admittance(grid)

@@ -542,12 +542,12 @@ def test_several_devices_are_verified_together_and_a_perturbed_one_fails(tmp_pat
 
 # ------------------------------------------------------- screening at grid scale -----------
 
-@pytest.mark.parametrize("case", ["case57", "case118"])
-def test_screened_placement_equals_the_exhaustive_one(case):
+@pytest.mark.parametrize(("case", "jobs"), [("case57", 1), ("case118", 1), ("case118", 2)])
+def test_screened_placement_equals_the_exhaustive_one(case, jobs):
     """The screened placement (predictions for every line, exact NLPs in the order of their
     optimistic bounds) finds the exhaustive run's best branch, angle and losses in both of the
     paper's zones, every exact result lies above its bound, and the pairs it screened out have
-    bounds above the best losses."""
+    bounds above the best losses; on two worker processes too (rounds of exact NLPs)."""
     from synth.tcsc import screening
 
     grid = load_grid(case)
@@ -555,7 +555,8 @@ def test_screened_placement_equals_the_exhaustive_one(case):
     context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
     lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
     exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines])
-    screened, reports, _ = screening.place_screened(context, lines, device.PAPER_ZONES)
+    screened, reports, timings = screening.place_screened(context, lines, device.PAPER_ZONES, jobs=jobs)
+    assert timings["jobs"] == jobs
     for zone, report in zip(device.PAPER_ZONES, reports):
         best = min((r for r in exhaustive if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
         found = min((r for r in screened if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)

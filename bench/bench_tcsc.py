@@ -173,10 +173,11 @@ def bench_scale(cases: list[str], exhaustive_up_to: int, jobs: list[int], save_d
         lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
         row = {"case": case, "buses": grid.n_bus, "branches": grid.n_branch, "lines": len(lines),
                "pairs": 2 * len(lines), "screened": {}, "zones": {}}
-        screened = None
+        screened, runs = None, {}
         for j in jobs:
             start = time.perf_counter()
             screened, reports, timings = screening.place_screened(context, lines, device.PAPER_ZONES, jobs=j)
+            runs[j] = screened
             row["screened"][j] = {
                 "screened_s": time.perf_counter() - start, **timings,
                 "exact_nlps": sum(r.exact for r in reports), "exact_unsolved": sum(r.exact_unsolved for r in reports),
@@ -197,14 +198,17 @@ def bench_scale(cases: list[str], exhaustive_up_to: int, jobs: list[int], save_d
             row["exhaustive_jobs"] = max(jobs)
             row["ratio_screened_over_exhaustive"] = row["screened"][max(jobs)]["screened_s"] / row["exhaustive_s"]
             verdict = {(r.branch, r.zone): r.solved for r in exhaustive}
-            row["same_verdicts"] = all(verdict[(r.branch, r.zone)] == r.solved for r in screened)
+            # every screened run (each worker count) against the exhaustive one
+            row["same_verdicts"] = all(verdict[(r.branch, r.zone)] == r.solved
+                                       for run in runs.values() for r in run)
             row["exhaustive_unsolved"] = sum(not r.solved for r in exhaustive)
             for zone in device.PAPER_ZONES:
                 best = min((r for r in exhaustive if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
-                found = best_screened[zone.name]
                 row["zones"][zone.name]["exhaustive_best"] = f"{best.from_bus}-{best.to_bus}"
-                row["zones"][zone.name]["same_optimum"] = (found.branch, found.alpha_deg, found.losses_mw) == (
-                    best.branch, best.alpha_deg, best.losses_mw)
+                row["zones"][zone.name]["same_optimum"] = all(
+                    (found.branch, found.alpha_deg, found.losses_mw) == (best.branch, best.alpha_deg, best.losses_mw)
+                    for found in (min((r for r in run if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+                                  for run in runs.values()))
             if save_dir:
                 os.makedirs(save_dir, exist_ok=True)
                 with open(os.path.join(save_dir, f"exhaustive_{case}.json"), "w") as out:

@@ -419,37 +419,6 @@ def fine_minimum_mw(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return quartic, np.abs(quartic - coarse)
 
 
-def predict_zone(base: ScreeningBase, branches, zone: TcscZone, x_l_pu: float, x_c_pu: float,
-                 batch: int = PREDICTION_BATCH, progress=None) -> ZonePrediction:
-    """`predict` at the zone's two reactance ends and its middle for every branch, in batches.
-
-    Parameters
-    ----------
-    base : ScreeningBase
-    branches : sequence of int
-    zone : TcscZone
-    x_l_pu, x_c_pu : float
-    batch : int
-        Branches per call of `predict`.
-    progress : callable, optional
-        progress(done, total) after each batch.
-    """
-    ks = np.asarray(branches, dtype=np.int64)
-    x_lo, x_hi = zone.reactance_range_pu(x_l_pu, x_c_pu)
-    points = np.array([x_lo, 0.5 * (x_lo + x_hi), x_hi])
-    losses, residual = [], []
-    for start in range(0, ks.size, batch):
-        chunk = ks[start:start + batch]
-        result = predict(base, chunk, np.repeat(points[None, :], chunk.size, axis=0))
-        losses.append(result.losses_mw)
-        residual.append(result.residual_pu)
-        if progress is not None:
-            progress(min(ks.size, start + batch), ks.size)
-    losses = np.concatenate(losses) if losses else np.zeros((0, 3))
-    residual = np.concatenate(residual) if residual else np.zeros((0, 3))
-    return ZonePrediction(ks, losses, _parabola_minimum(losses), np.max(residual, axis=1))
-
-
 # --------------------------------------------------------------------------------------------
 # The screened placement: exact NLPs in the order of the optimistic bounds
 # --------------------------------------------------------------------------------------------

@@ -99,7 +99,7 @@ def dsbus_dv(ybus: sp.csr_matrix, v: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_
 # The sparse LU is KLU (SuiteSparse, through kvxopt), the LU made for circuit matrices: a
 # block-triangular form and an AMD order chosen once per pattern (`klu.symbolic`), then a
 # numeric factorisation per Newton step. On the PEGASE 2869 Jacobian (5.2k x 5.2k) it factorises
-# in about a third of SuperLU's time and solves in a tenth (docs/powerflow.md, section 3).
+# in 0.28 of SuperLU's time and solves in 0.26 of it (docs/powerflow.md, section 3).
 
 
 class _JacobianPattern:

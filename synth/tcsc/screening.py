@@ -75,6 +75,10 @@ class ScreeningBase:
     factor: object = dataclasses.field(default=None, repr=False)    # the LU of J0 (JacobianFactor)
     inverse_t: np.ndarray = dataclasses.field(default=None, repr=False)
 
+    def __post_init__(self):
+        if self.inverse_t is None:       # made once here, never per prediction batch
+            object.__setattr__(self, "inverse_t", np.ascontiguousarray(self.inverse.T))
+
 
 def jacobian_inverse(factor, size: int, batch: int = INVERSE_BATCH) -> np.ndarray:
     """J^-1 as a dense (size, size) array, by solves with the factorised J on identity blocks.
@@ -118,7 +122,7 @@ def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: State
     sensitivity = loss_sensitivity(grid, admittance, v, factor, positions=positions)
     inverse = jacobian_inverse(factor, positions.size)
     return ScreeningBase(grid, admittance, np.asarray(v), sbus, positions, inverse,
-                         sensitivity.adjoint, sensitivity.losses_mw, factor, np.ascontiguousarray(inverse.T))
+                         sensitivity.adjoint, sensitivity.losses_mw, factor)
 
 
 def _change_powers(change, v_f, v_t):
@@ -181,8 +185,7 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     index = np.where(valid, rows, 0)
     mask2 = valid[:, :, None] & valid[:, None, :]
     block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
-    inverse_t = base.inverse_t if base.inverse_t is not None else np.ascontiguousarray(inverse.T)
-    columns_t = inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                       # (J0^-1 E)'
+    columns_t = base.inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                  # (J0^-1 E)'
     inverse_rows = inverse[index.reshape(-1), :].reshape(m, 4, pos.size)                    # E' J0^-1
 
     # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]

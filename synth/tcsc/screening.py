@@ -677,8 +677,9 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             # tenfold in cost (a diverging power flow runs all its iterations), and a round waits
             # for its slowest
             head = open_rows[:workers.jobs if workers.jobs == 1 else EXACT_ROUND * workers.jobs]
-            if refined[head[0]]:
-                head = head[:np.argmin(refined[head])] if not np.all(refined[head]) else head
+            ready = np.cumprod(refined[head]).astype(bool)      # the prefix whose chord steps are done
+            if ready[0]:
+                head = head[ready]
             else:
                 # tier 2: the chord steps, for the next unrefined pairs in the order of the
                 # bound, REFINE_BATCH of them per worker

@@ -248,6 +248,43 @@ def test_not_converged_names_iterations_and_mismatch():
     assert not result.converged and result.iterations == 1
 
 
+@pytest.mark.parametrize("name", ["case14", "case57", "case118", "case300"])
+def test_damped_newton_takes_full_steps_to_the_same_solution(name):
+    """Where Newton converges with full steps, the line search accepts every full step: the same
+    iterations and the same solution (the damping only acts away from a solution)."""
+    from synth.grid.powerflow import initial_voltage, newton_raphson
+    grid = grid_from_case(load_case(name))
+    adm = build_admittance(grid)
+    sbus = make_sbus(grid)
+    v0 = initial_voltage(grid, grid.vm0_pu, grid.va0_rad, grid.pq)
+    full = newton_raphson(adm.ybus, sbus, v0, grid.ref, grid.pv, grid.pq, tol_pu=1e-10, max_iter=20)
+    damped = newton_raphson(adm.ybus, sbus, v0, grid.ref, grid.pv, grid.pq, tol_pu=1e-10, max_iter=20,
+                            line_search=True)
+    assert full.converged and damped.converged
+    assert damped.iterations == full.iterations
+    np.testing.assert_allclose(damped.v, full.v, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("name", "scale"), [("case14", 5.0), ("case14", 8.0), ("case57", 3.0), ("case57", 6.0)])
+def test_damped_newton_stalls_in_a_few_steps_beyond_the_loadability_limit(name, scale):
+    """With every load and generation scaled past the nose of the P-V curve there is no
+    solution: full Newton steps wander for all 20 iterations at mismatches of 1e1-1e4 pu; the
+    damped method stops as "stalled" with a mismatch no larger than where it started."""
+    from synth.grid.powerflow import initial_voltage, newton_raphson
+    grid = grid_from_case(load_case(name))
+    adm = build_admittance(grid)
+    sbus = make_sbus(grid, pd_pu=grid.pd_pu * scale, qd_pu=grid.qd_pu * scale, pg_pu=grid.pg_pu * scale)
+    v0 = initial_voltage(grid, grid.vm0_pu, grid.va0_rad, grid.pq)
+    start = np.abs(power_mismatch(adm.ybus, v0, sbus))
+    start_pu = max(start[np.r_[grid.pv, grid.pq]].max(), start[grid.pq].max())
+    full = newton_raphson(adm.ybus, sbus, v0, grid.ref, grid.pv, grid.pq, tol_pu=1e-10, max_iter=20)
+    damped = newton_raphson(adm.ybus, sbus, v0, grid.ref, grid.pv, grid.pq, tol_pu=1e-10, max_iter=20,
+                            line_search=True)
+    assert not full.converged and full.iterations == 20
+    assert not damped.converged and damped.reason.startswith("stalled")
+    assert damped.iterations < 20 and damped.max_mismatch_pu <= start_pu
+
+
 # --- derivatives ------------------------------------------------------------------------------
 def test_dsbus_dv_and_jacobian_match_pypower_and_finite_differences():
     from pypower.dSbus_dV import dSbus_dV

@@ -447,11 +447,13 @@ def test_solve_gives_optimal_with_the_reference_numbers(artifact):
 
 def test_sensitivity_ranking_against_the_exhaustive_one(artifact):
     """One adjoint solve predicts the ranking only roughly: X_TCSC is as large as many lines'
-    own reactance. Linearising in the series admittance does better than in the reactance."""
+    own reactance. Linearising in the series admittance does better than in the reactance.
+    The ranking covers the lines whose NLP has a power-flow solution: 62 of the 63 lines in the
+    capacitive zone, 61 in the inductive one."""
     sensitivity = json.loads(artifact.read_text())["certificate"]["sensitivity"]
-    for zone in ("capacitive", "inductive"):
+    for zone, solved in (("capacitive", 62), ("inductive", 61)):
         by_x, by_y = sensitivity[zone]["reactance"], sensitivity[zone]["admittance"]
-        assert by_x["branches"] == 61 and by_x["top"] == 10
+        assert by_x["branches"] == solved and by_x["top"] == 10
         assert 0.0 <= by_x["top_overlap"] <= 1.0 and by_y["top_overlap"] >= by_x["top_overlap"]
         assert by_y["spearman"] > by_x["spearman"] > 0.3
         assert by_y["spearman"] > 0.6

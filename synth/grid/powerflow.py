@@ -91,8 +91,15 @@ class NewtonResult:
 def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: np.ndarray,
                    pv: np.ndarray, pq: np.ndarray, *, tol_pu: float = 1e-8,
                    max_iter: int = 30, keep_jacobian: bool = False,
-                   divergence_pu: float = np.inf) -> NewtonResult:
+                   divergence_pu: float = np.inf, line_search: bool = False) -> NewtonResult:
     """Newton's method on F(x) = [Re mis(pvpq); Im mis(pq)] (MATPOWER's newtonpf.m).
+
+    With `line_search` each Newton step dx is damped (docs/powerflow.md, section 3b): the
+    step x + mu dx is taken for the first mu in 1, 1/2, ..., LINE_SEARCH_MIN_STEP that lowers
+    the merit phi = |F|_2^2 / 2 by Armijo's rule, phi(x + mu dx) <= (1 - 2 c mu) phi(x)
+    (dphi/dmu = -2 phi along the Newton direction); when none does, the run stops, not
+    converged, reason "stalled". Near a solution mu = 1 is always taken, so the converged
+    solutions and the last steps are Newton's own.
 
     Parameters
     ----------
@@ -111,6 +118,8 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
     divergence_pu : float
         Stop (not converged, reason "diverged") as soon as max |F| exceeds this; the default
         never stops early.
+    line_search : bool
+        Damp each step by backtracking on |F|_2 (above); False is MATPOWER's full step.
     keep_jacobian : bool
         Also factorise J at the converged voltage and return it in `NewtonResult.jacobian`.
         J at the last iterate (the one the final step was solved with) is one step away from
@@ -144,12 +153,20 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         except RuntimeError as exc:      # KLU: "Factor is exactly singular"
             return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
                                 reason=f"singular Jacobian ({exc}); an island without a slack bus?")
-        va[pvpq] += dx[:n_pvpq]
-        vm[pq] += dx[n_pvpq:]
-        v = vm * np.exp(1j * va)
+        if line_search:
+            step = _damped_step(residual, va, vm, pvpq, pq, dx, f)
+            if step is None:
+                return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
+                                    reason=f"stalled: no step along the Newton direction down to "
+                                           f"{LINE_SEARCH_MIN_STEP:g} lowers |F| (max {norm:.3e} pu)")
+            v, f = step
+        else:
+            va[pvpq] += dx[:n_pvpq]
+            vm[pq] += dx[n_pvpq:]
+            v = vm * np.exp(1j * va)
+            f = residual(v)
         vm = np.abs(v)
         va = np.angle(v)
-        f = residual(v)
         norm = float(np.max(np.abs(f))) if f.size else 0.0
         if not np.isfinite(norm):
             break
@@ -165,6 +182,30 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
             jacobian = None
     return NewtonResult(v=v, converged=converged, iterations=iterations, max_mismatch_pu=norm,
                         jacobian=jacobian)
+
+
+# Armijo's constant and the smallest step of the damped Newton method (`line_search`).
+LINE_SEARCH_ARMIJO = 1e-4
+LINE_SEARCH_MIN_STEP = 1.0 / 32.0
+
+
+def _damped_step(residual, va, vm, pvpq, pq, dx, f):
+    """(v, F(v)) at x + mu dx for the first mu = 1, 1/2, ... >= LINE_SEARCH_MIN_STEP with
+    |F(x + mu dx)|^2 <= (1 - 2 c mu) |F(x)|^2, or None (docs/powerflow.md, section 3b)."""
+    n_pvpq = pvpq.size
+    merit = float(f @ f)
+    mu = 1.0
+    while mu >= LINE_SEARCH_MIN_STEP:
+        va_try, vm_try = va.copy(), vm.copy()
+        va_try[pvpq] += mu * dx[:n_pvpq]
+        vm_try[pq] += mu * dx[n_pvpq:]
+        v_try = vm_try * np.exp(1j * va_try)
+        f_try = residual(v_try)
+        merit_try = float(f_try @ f_try)
+        if np.isfinite(merit_try) and merit_try <= (1.0 - 2.0 * LINE_SEARCH_ARMIJO * mu) * merit:
+            return v_try, f_try
+        mu *= 0.5
+    return None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -432,7 +473,8 @@ class LimitedNewton:
 
 def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol_pu: float = 1e-8,
                          max_iter: int = 30, enforce_q_limits: bool = True,
-                         keep_jacobian: bool = False, divergence_pu: float = np.inf) -> LimitedNewton:
+                         keep_jacobian: bool = False, divergence_pu: float = np.inf,
+                         line_search: bool = False) -> LimitedNewton:
     """MATPOWER 8.1's runpf.m loop (docs/powerflow.md, section 5) from the start voltage `v0`.
 
     Solve; compute the generator outputs (pfsoln.m); with `enforce_q_limits`, hold every
@@ -448,7 +490,7 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
         The admittance to solve with (e.g. with a TCSC's reactance).
     v0 : ndarray
         Start voltages, voltage-controlled buses at their set-points (`initial_voltage`).
-    tol_pu, max_iter, divergence_pu : float, int, float
+    tol_pu, max_iter, divergence_pu, line_search : float, int, float, bool
         Per Newton run (`newton_raphson`).
     enforce_q_limits : bool
         Without it: one Newton run and the generator outputs.
@@ -478,7 +520,7 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
     while True:
         sbus = make_sbus(grid, grid.gen_on, qg, grid.pd_pu, grid.qd_pu, pg)
         newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter,
-                                divergence_pu=divergence_pu)
+                                divergence_pu=divergence_pu, line_search=line_search)
         total_iterations += newton.iterations
         v = newton.v
         if not newton.converged:

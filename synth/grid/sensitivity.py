@@ -29,7 +29,7 @@ import numpy as np
 
 from synth.grid.admittance import Admittance, branch_flows
 from synth.grid.branch import pi_admittance, series_admittance, series_admittance_slope
-from synth.grid.jacobian import JacobianFactor, dsbus_dv, factorise_jacobian
+from synth.grid.jacobian import JacobianFactor, factorise_jacobian
 from synth.grid.network import Grid
 
 
@@ -160,10 +160,7 @@ def loss_sensitivity(grid: Grid, admittance: Admittance, v: np.ndarray,
     """
     start = time.perf_counter()
     positions = state_positions(grid) if positions is None else positions
-    d_va, d_vm = dsbus_dv(admittance.ybus, v)
-    # column sums: dL/dtheta_j = sum_i Re dS_i/dtheta_j, likewise for |V_j|
-    g_va = np.bincount(d_va.indices, weights=d_va.data.real, minlength=grid.n_bus)
-    g_vm = np.bincount(d_vm.indices, weights=d_vm.data.real, minlength=grid.n_bus) - 2.0 * grid.gs_pu * np.abs(v)
+    g_va, g_vm = _loss_gradient_by_bus(admittance.ybus, v, grid.gs_pu)
     gradient_state = np.r_[g_va[positions.pvpq], g_vm[positions.pq]]
     if jacobian is None:
         jacobian = factorise_jacobian(admittance.ybus, v, positions.pvpq, positions.pq)
@@ -173,6 +170,24 @@ def loss_sensitivity(grid: Grid, admittance: Admittance, v: np.ndarray,
     sensitivity = _adjoint_directional_mw(grid, admittance, v, adjoint, positions, None)
     losses_mw = series_losses_mw(grid, admittance, v)[0]
     return LossSensitivity(sensitivity, losses_mw, time.perf_counter() - start, adjoint, v)
+
+
+def _loss_gradient_by_bus(ybus, v: np.ndarray, gs_pu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(dL/dtheta_j, dL/d|V_j|) for every bus j, L = sum_i Re S_i - sum_i G_sh,i |V_i|^2.
+
+    They are the column sums of Re dS/dtheta and Re dS/d|V| (`synth.grid.jacobian.dsbus_dv`),
+    two sparse products instead of the two derivative matrices: with I = Y V, E = V/|V| and
+    w = Y^T conj(V) (so that sum_i V_i conj(Y_ij) = conj(w_j)),
+
+        sum_i dS_i/dtheta_j = j V_j conj(I_j) - j conj(V_j) conj(w_j),
+        sum_i dS_i/d|V_j|   = conj(I_j) E_j + conj(E_j) conj(w_j).
+    """
+    current = ybus @ v
+    w = ybus.T @ np.conj(v)
+    unit = v / np.abs(v)
+    g_va = (1j * v * np.conj(current) - 1j * np.conj(v) * np.conj(w)).real
+    g_vm = (np.conj(current) * unit + np.conj(unit) * np.conj(w)).real - 2.0 * gs_pu * np.abs(v)
+    return g_va, g_vm
 
 
 def _adjoint_directional_mw(grid, admittance, v, adjoint, positions, d_ys) -> np.ndarray:

@@ -52,9 +52,11 @@ class PlacementContext:
     x_l_pu: float
     x_c_pu: float
     q_limits: bool = False
-    # Newton stops as "diverged" above this mismatch (the screened placement sets it; the
-    # exhaustive one runs every power flow to NR_MAX_ITER, as it always did)
-    divergence_pu: float = math.inf
+    # every power flow of the placement is Newton's method damped by a line search on |F|
+    # (docs/powerflow.md, section 3b): a compensation with no solution stalls in a few steps
+    # instead of wandering through NR_MAX_ITER full steps, and the exhaustive and screened
+    # placements run the same power flow
+    line_search: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,14 +82,14 @@ def solve_compensated(context: PlacementContext, adm: Admittance, v0: np.ndarray
     if not context.q_limits:
         newton = newton_raphson(adm.ybus, context.sbus, v0, grid.ref, grid.pv, grid.pq,
                                 tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, keep_jacobian=keep_jacobian,
-                                divergence_pu=context.divergence_pu)
+                                line_search=context.line_search)
         return CompensatedFlow(newton.v, newton.converged, newton.iterations, newton.max_mismatch_pu,
                                newton.jacobian, None, context.sbus)
     start = initial_voltage(grid, np.abs(v0), np.angle(v0), grid.pq)
     try:
         solved = newton_with_q_limits(grid, adm.ybus, start, tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER,
                                       enforce_q_limits=True, keep_jacobian=keep_jacobian,
-                                      divergence_pu=context.divergence_pu)
+                                      line_search=context.line_search)
     except PowerFlowNotConverged as exc:
         return CompensatedFlow(v0, False, exc.iterations, exc.max_mismatch_pu, None)
     newton = solved.newton

@@ -290,10 +290,19 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
     injections w, the rest of the grid answering linearly (z = z0 - J0^-1 E w).
 
     G(w) = F_k(z0 - J0^-1 E w) at the rows of f and t needs the voltages of f, t and their
-    neighbours only: O(degree) per evaluation. Newton's method on G with a forward-difference
-    4x4 Jacobian, from the one-step w; columns that do not reach `tol_pu` keep their last w (their
+    neighbours only: O(degree) per evaluation. Newton's method on G with its analytic 4x4
+    Jacobian, from the one-step w; columns that do not reach `tol_pu` keep their last w (their
     residual then shows in the prediction's `residual_pu`). With `offset` (n_state, m) the state
     is z0 + offset - J0^-1 E w (after chord steps of `predict`).
+
+    Each voltage the four equations read moves with w as V_n(w) = |V_n| e^{j theta_n},
+    theta_n = theta_n0 - c_theta,n w, |V_n| = |V_n0| - c_vm,n w (c: the rows of J0^-1 at n's
+    state, the columns at f's and t's equations), so
+
+        dV_n/dw = -V_n (j c_theta,n + c_vm,n / |V_n|),
+        dS_b/dw = dV_b/dw conj(I_b) + V_b conj(dI_b/dw),   dI_b/dw = sum_n Y_bn dV_n/dw
+
+    (the branch's change adding its terms in V_f and V_t to I_b, like Y_bus's).
     """
     grid, pos, inverse, v0 = base.grid, base.positions, base.inverse, base.v
     ybus = base.admittance.ybus
@@ -322,23 +331,40 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
     own = [(shifted(pos.p_row[bus], va0, bus), shifted(pos.q_row[bus], vm0, bus)) for bus in (f, t)]
     sbus = base.sbus
 
-    def residual(w_now, rows):
+    def residual(w_now, rows, with_jacobian=False):
         """G at the pairs `rows` (the columns still iterating: a converged pair's w and G no
-        longer change, so they are not evaluated again)."""
+        longer change, so they are not evaluated again), and with `with_jacobian` dG/dw."""
         # the state of f and t themselves: z_I = z0_I - B w
-        dz_own = -np.einsum("mab,mb->ma", block[rows], w_now)
+        block_rows = block[rows]
+        dz_own = -np.einsum("mab,mb->ma", block_rows, w_now)
         v_f = (own[0][1][rows] + dz_own[:, 1]) * np.exp(1j * (own[0][0][rows] + dz_own[:, 0]))
         v_t = (own[1][1][rows] + dz_own[:, 3]) * np.exp(1j * (own[1][0][rows] + dz_own[:, 2]))
-        out = []
-        for (neighbours, values, c_theta, c_vm, theta0, magnitude0), v_own, bus, extra in (
-                (sides[0], v_f, f, (change.ff, change.ft)), (sides[1], v_t, t, (change.tf, change.tt))):
-            theta = theta0[rows] - np.einsum("mka,ma->mk", c_theta[rows], w_now)
-            magnitude = magnitude0[rows] - np.einsum("mka,ma->mk", c_vm[rows], w_now)
-            current = np.sum(values[rows] * magnitude * np.exp(1j * theta), axis=1)
+        if with_jacobian:
+            dv_f = -v_f[:, None] * (1j * block_rows[:, 0] + block_rows[:, 1] / np.abs(v_f)[:, None])
+            dv_t = -v_t[:, None] * (1j * block_rows[:, 2] + block_rows[:, 3] / np.abs(v_t)[:, None])
+        out, derivative = [], []
+        for (neighbours, values, c_theta, c_vm, theta0, magnitude0), v_own, bus, extra, dv_own in (
+                (sides[0], v_f, f, (change.ff, change.ft), 0), (sides[1], v_t, t, (change.tf, change.tt), 1)):
+            c_theta_rows, c_vm_rows = c_theta[rows], c_vm[rows]
+            theta = theta0[rows] - np.einsum("mka,ma->mk", c_theta_rows, w_now)
+            magnitude = magnitude0[rows] - np.einsum("mka,ma->mk", c_vm_rows, w_now)
+            v_near = magnitude * np.exp(1j * theta)
+            y_near = values[rows]
+            current = np.sum(y_near * v_near, axis=1)
             current += extra[0][rows] * v_f + extra[1][rows] * v_t
             s_bus = v_own * np.conj(current) - sbus[bus[rows]]
             out += [s_bus.real, s_bus.imag]
-        return np.where(valid[rows], np.stack(out, axis=1), 0.0)
+            if with_jacobian:
+                dv_near = -v_near[:, :, None] * (1j * c_theta_rows + c_vm_rows / magnitude[:, :, None])
+                d_current = (np.einsum("mk,mka->ma", y_near, dv_near)
+                             + extra[0][rows][:, None] * dv_f + extra[1][rows][:, None] * dv_t)
+                d_own = dv_f if dv_own == 0 else dv_t
+                d_s = d_own * np.conj(current)[:, None] + v_own[:, None] * np.conj(d_current)
+                derivative += [d_s.real, d_s.imag]
+        g_rows = np.where(valid[rows], np.stack(out, axis=1), 0.0)
+        if not with_jacobian:
+            return g_rows
+        return g_rows, np.stack(derivative, axis=1)          # (m, 4 equations, 4 components of w)
 
     w = np.array(w, dtype=float, copy=True)
     g = residual(w, pair)
@@ -348,13 +374,8 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
         rows = np.flatnonzero(active)
         if rows.size == 0:
             break
-        w_rows, g_rows = w[rows], g[rows]
-        step = 1e-7 * np.maximum(1.0, np.max(np.abs(w_rows), axis=1))
-        jac = np.empty((rows.size, 4, 4))
-        for a in range(4):
-            trial = w_rows.copy()
-            trial[:, a] += step
-            jac[:, :, a] = (residual(trial, rows) - g_rows) / step[:, None]
+        w_rows = w[rows]
+        g_rows, jac = residual(w_rows, rows, with_jacobian=True)
         mask = valid[rows]
         jac = np.where(mask[:, :, None] & mask[:, None, :], jac, eye[None, :, :])
         try:
@@ -435,18 +456,15 @@ def fine_minimum_mw(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # exhaustive NLPs in that zone.
 KAPPA = 2.0
 FLOOR_MW = 1e-6
-# pairs whose residual after the local solve is above this get the chord steps (tier 2)
-REFINE_RESIDUAL_PU = 1e-6
+# A pair whose tier-1 residual (the largest of its three points) is at least this goes to its
+# exact NLP without the chord steps: over every pair of the five grids of docs/tcsc.md section
+# 10, chord steps from that far gave a bound above the best losses for one pair only, so they
+# are work spent on a pair that is solved exactly anyway.
+CHORD_HOPELESS_PU = 10.0
 OUTER_ITERATIONS = 2
 REFINE_BATCH = 32
 # exact NLPs per worker and round when the placement runs on several workers
 EXACT_ROUND = 4
-# The exact NLPs of the screened placement stop a power flow whose mismatch exceeds this (pu on
-# baseMVA): the runs that never converge oscillate at 1e1-1e5 pu for all NR_MAX_ITER steps. At
-# 1e3 pu one PEGASE 2869 pair (2538-6397, "inductive" zone) was stopped at 1.87e3 pu after 2
-# iterations although Newton converges there (losses 94 MW above the best): the cut is 1e4 pu.
-# The bench compares the unsolved sets with the exhaustive run's.
-DIVERGENCE_PU = 1e4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -581,8 +599,6 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     from synth.tcsc.placement import solve_compensated
 
     start = time.perf_counter()
-    # exact power flows whose mismatch leaves DIVERGENCE_PU stop there as unsolved
-    context = dataclasses.replace(context, divergence_pu=DIVERGENCE_PU)
     grid = context.grid
     ks = np.asarray(candidates, dtype=np.int64)
     base_adm = build_admittance(grid, context.x_base_pu)
@@ -635,17 +651,21 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
         fine = np.full((ks.size, 5), np.nan)                 # five points, after the chord steps
         refined = np.zeros(ks.size, dtype=bool)
         refined_count = 0
+        # too far from solved for the chord steps: straight to the exact NLP (bound -inf)
+        hopeless = ~(residual < CHORD_HOPELESS_PU)
+        refined[hopeless] = True
 
         def estimate_of(rows):
             """(estimated zone minimum, optimistic bound) of the rows."""
             coarse = ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]), residual[rows])
             minimum, bound = coarse.minimum_mw, bounds_mw(coarse, grid.base_mva)
-            done = refined[rows]
+            done = refined[rows] & ~hopeless[rows]
             if np.any(done):
                 quartic, interpolation = fine_minimum_mw(fine[rows[done]])
                 finer = ZonePrediction(ks[rows[done]], losses[rows[done]], quartic, residual[rows[done]])
                 minimum[done] = quartic
                 bound[done] = bounds_mw(finer, grid.base_mva, interpolation_mw=interpolation)
+            bound[hopeless[rows]] = -np.inf
             return minimum, np.where(np.isfinite(bound), bound, -np.inf)
 
         def bound_of(rows):

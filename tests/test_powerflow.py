@@ -316,6 +316,31 @@ def test_dsbus_dv_and_jacobian_match_pypower_and_finite_differences():
         np.testing.assert_allclose(jac[:, column].toarray().ravel(), numeric, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["case57", "case300"])
+def test_kept_jacobian_is_the_refined_lu_of_the_last_step_and_solves_like_a_fresh_one(name):
+    """`keep_jacobian=True` returns the LU of the last Newton step refined against J at the
+    solution (no factorisation after convergence): J x = b and J^T y = b agree with a fresh LU of
+    J at the solution to rounding, also for a block of columns."""
+    from synth.grid.jacobian import factorise_jacobian
+    from synth.grid.powerflow import initial_voltage, newton_raphson
+    grid = grid_from_case(load_case(name))
+    adm = with_branch_reactance(build_admittance(grid), grid, 3, grid.x_pu[3] - 0.05)
+    v0 = initial_voltage(grid, grid.vm0_pu, grid.va0_rad, grid.pq)
+    newton = newton_raphson(adm.ybus, make_sbus(grid), v0, grid.ref, grid.pv, grid.pq, tol_pu=1e-10,
+                            max_iter=20, keep_jacobian=True)
+    pvpq, pq = np.r_[grid.pv, grid.pq], grid.pq
+    assert newton.converged and newton.jacobian.exact is not None
+    assert newton.jacobian.matches(newton.v, pvpq, pq)
+    fresh = factorise_jacobian(adm.ybus, newton.v, pvpq, pq)
+    rng = np.random.default_rng(3)
+    b = rng.standard_normal((pvpq.size + pq.size, 3))
+    for solve in ("solve", "solve_transposed"):
+        kept, reference = getattr(newton.jacobian, solve)(b), getattr(fresh, solve)(b)
+        np.testing.assert_allclose(kept, reference, rtol=0, atol=1e-11 * np.max(np.abs(reference)))
+        np.testing.assert_allclose(getattr(newton.jacobian, solve)(b[:, 0]), reference[:, 0],
+                                   rtol=0, atol=1e-11 * np.max(np.abs(reference)))
+
+
 def test_klu_factor_solves_against_scipy_and_outlives_the_next_factorisation():
     """The Jacobian's LU (KLU through kvxopt): J x = b, J^T y = b and a block of columns against
     SciPy's own sparse solve on the same matrix; a factor keeps solving its own J after the

@@ -169,12 +169,20 @@ class _JacobianPattern:
                               np.array(v, dtype=complex))
 
 
+# Solves through the LU of a nearby Jacobian (`JacobianFactor.refined_at`) take this many steps
+# of iterative refinement: each multiplies the error by |J_lu^-1 (J - J_lu)|, about the size of
+# the Newton step between the two voltages (<= 1e-4 where it is used), so two reach rounding.
+REFINEMENT_STEPS = 2
+
+
 @dataclasses.dataclass(frozen=True)
 class JacobianFactor:
     """The LU of the Newton Jacobian J at the voltage `v`, for the classification (pvpq, pq).
 
     KLU's numeric factorisation holds its own L and U: `matrix` (the pattern's, refilled by later
     factorisations) only gives the solves their size and type. J s = r and J^T y = r both use it.
+    With `exact` (J at `v`, CSR) the LU is that of a nearby Jacobian and every solve is refined
+    against `exact` (REFINEMENT_STEPS), so it solves with J at `v` all the same.
     """
     matrix: object
     symbolic: object
@@ -182,17 +190,32 @@ class JacobianFactor:
     pvpq: np.ndarray
     pq: np.ndarray
     v: np.ndarray
+    exact: sp.csr_matrix | None = None
 
-    def _solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
-        rhs = np.asarray(rhs, dtype=float)
-        if rhs.size == 0:
-            return rhs.copy()
+    def _lu_solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
         # kvxopt reads a Fortran-ordered buffer without an element-wise copy, and its result is
         # returned as a (Fortran-ordered) numpy view of the solved work matrix
         work = kvxopt.matrix(np.asfortranarray(rhs if rhs.ndim == 2 else rhs[:, None]))
         klu.solve(self.matrix, self.symbolic, self.numeric, work, trans)
         solution = np.asarray(work)
         return solution if rhs.ndim == 2 else solution[:, 0]
+
+    def _solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
+        rhs = np.asarray(rhs, dtype=float)
+        if rhs.size == 0:
+            return rhs.copy()
+        solution = self._lu_solve(rhs, trans)
+        if self.exact is not None:
+            operator = self.exact if trans == "N" else self.exact.T
+            for _ in range(REFINEMENT_STEPS):
+                solution = solution + self._lu_solve(rhs - operator @ solution, trans)
+        return solution
+
+    def refined_at(self, exact: sp.csr_matrix, v: np.ndarray) -> "JacobianFactor":
+        """This LU as the factor of J at `v` (whose CSR matrix is `exact`), by refinement: for a
+        voltage one small Newton step from this factor's, at the cost of a matrix assembly
+        instead of a factorisation."""
+        return dataclasses.replace(self, v=np.array(v, dtype=complex), exact=exact)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """J^-1 rhs, in the order [theta_pvpq, |V|_pq]; rhs a vector or columns."""

@@ -121,10 +121,12 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
     line_search : bool
         Damp each step by backtracking on |F|_2 (above); False is MATPOWER's full step.
     keep_jacobian : bool
-        Also factorise J at the converged voltage and return it in `NewtonResult.jacobian`.
-        J at the last iterate (the one the final step was solved with) is one step away from
-        the solution, so an adjoint through it would be off by the size of that step: the
-        factorisation returned is J at the solution itself, through the same cached pattern.
+        Also return a factor of J at the converged voltage in `NewtonResult.jacobian`. J at the
+        last iterate (the one the final step was solved with) is one step away from the
+        solution, so an adjoint through it alone would be off by the size of that step: when
+        that step was at most KEEP_REFINED_STEP, its LU is returned refined against J at the
+        solution (`JacobianFactor.refined_at`: the same solves to rounding, an assembly instead
+        of a factorisation); otherwise J at the solution is factorised.
 
     Returns
     -------
@@ -146,10 +148,12 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
     f = residual(v)
     norm = float(np.max(np.abs(f))) if f.size else 0.0
     iterations = 0
+    factor, last_step = None, np.inf
     while norm > tol_pu and iterations < max_iter:
         iterations += 1
         try:
-            dx = -pattern.factorise(ybus, v).solve(f)
+            factor = pattern.factorise(ybus, v)
+            dx = -factor.solve(f)
         except RuntimeError as exc:      # KLU: "Factor is exactly singular"
             return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
                                 reason=f"singular Jacobian ({exc}); an island without a slack bus?")
@@ -159,12 +163,14 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
                 return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
                                     reason=f"stalled: no step along the Newton direction down to "
                                            f"{LINE_SEARCH_MIN_STEP:g} lowers |F| (max {norm:.3e} pu)")
-            v, f = step
+            v, f, mu = step
+            last_step = mu * float(np.max(np.abs(dx)))
         else:
             va[pvpq] += dx[:n_pvpq]
             vm[pq] += dx[n_pvpq:]
             v = vm * np.exp(1j * va)
             f = residual(v)
+            last_step = float(np.max(np.abs(dx)))
         vm = np.abs(v)
         va = np.angle(v)
         norm = float(np.max(np.abs(f))) if f.size else 0.0
@@ -176,13 +182,20 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
     converged = bool(np.isfinite(norm) and norm <= tol_pu)
     jacobian = None
     if keep_jacobian and converged and f.size:
-        try:
-            jacobian = pattern.factorise(ybus, v)
-        except RuntimeError:             # singular at the solution: the caller factorises (and fails)
-            jacobian = None
+        if factor is not None and last_step <= KEEP_REFINED_STEP:
+            jacobian = factor.refined_at(pattern.matrix(ybus, v), v)
+        else:
+            try:
+                jacobian = pattern.factorise(ybus, v)
+            except RuntimeError:         # singular at the solution: the caller factorises (and fails)
+                jacobian = None
     return NewtonResult(v=v, converged=converged, iterations=iterations, max_mismatch_pu=norm,
                         jacobian=jacobian)
 
+
+# The largest last Newton step (rad or pu) whose LU `keep_jacobian` reuses, refined, for J at the
+# solution (`JacobianFactor.refined_at`); the refinement contracts by about this factor.
+KEEP_REFINED_STEP = 1e-4
 
 # Armijo's constant and the smallest step of the damped Newton method (`line_search`).
 LINE_SEARCH_ARMIJO = 1e-4
@@ -190,7 +203,7 @@ LINE_SEARCH_MIN_STEP = 1.0 / 32.0
 
 
 def _damped_step(residual, va, vm, pvpq, pq, dx, f):
-    """(v, F(v)) at x + mu dx for the first mu = 1, 1/2, ... >= LINE_SEARCH_MIN_STEP with
+    """(v, F(v), mu) at x + mu dx for the first mu = 1, 1/2, ... >= LINE_SEARCH_MIN_STEP with
     |F(x + mu dx)|^2 <= (1 - 2 c mu) |F(x)|^2, or None (docs/powerflow.md, section 3b)."""
     n_pvpq = pvpq.size
     merit = float(f @ f)
@@ -203,7 +216,7 @@ def _damped_step(residual, va, vm, pvpq, pq, dx, f):
         f_try = residual(v_try)
         merit_try = float(f_try @ f_try)
         if np.isfinite(merit_try) and merit_try <= (1.0 - 2.0 * LINE_SEARCH_ARMIJO * mu) * merit:
-            return v_try, f_try
+            return v_try, f_try, mu
         mu *= 0.5
     return None
 

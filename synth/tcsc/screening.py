@@ -461,6 +461,11 @@ FLOOR_MW = 1e-6
 # 10, chord steps from that far gave a bound above the best losses for one pair only, so they
 # are work spent on a pair that is solved exactly anyway.
 CHORD_HOPELESS_PU = 10.0
+# The chord steps come in two stages (tier 2a, 2b): one chord step at the three points of tier 1,
+# bounded like tier 1; then, for the pairs whose bound is still below the best, two chord steps
+# at five points (the quartic). On PEGASE 2869 the first stage leaves 417 of the 2096 pairs it
+# is given below the best, at about 45 % of the second stage's cost per pair.
+FIRST_CHORD_ITERATIONS = 1
 OUTER_ITERATIONS = 2
 REFINE_BATCH = 32
 # exact NLPs per worker and round when the placement runs on several workers
@@ -472,7 +477,8 @@ class ScreeningReport:
     """What the screening did in one zone, for the certificate."""
     zone: str
     pairs: int                      # candidate branches
-    refined: int                    # pairs given the chord steps
+    refined: int                    # pairs given chord steps (tier 2a: one, at three points)
+    refined_fine: int               # of those, pairs given tier 2b (two chord steps, five points)
     exact: int                      # exact NLPs solved (in order of the bound)
     exact_unsolved: int             # of those, without a power-flow solution
     screened_out: int               # never solved: their bound is above the best losses found
@@ -648,18 +654,19 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
     total, decided = ks.size * len(zones), 0
     for zone, prediction, points in zip(zones, predictions, x_points):
         losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
-        fine = np.full((ks.size, 5), np.nan)                 # five points, after the chord steps
-        refined = np.zeros(ks.size, dtype=bool)
-        refined_count = 0
+        fine = np.full((ks.size, 5), np.nan)                 # five points, after tier 2b
+        # 0: tier 1; 1: one chord step at three points (tier 2a); 2: two at five points (tier 2b)
+        stage = np.zeros(ks.size, dtype=np.int64)
+        refined_count = refined_fine_count = 0
         # too far from solved for the chord steps: straight to the exact NLP (bound -inf)
         hopeless = ~(residual < CHORD_HOPELESS_PU)
-        refined[hopeless] = True
+        stage[hopeless] = 2
 
         def estimate_of(rows):
             """(estimated zone minimum, optimistic bound) of the rows."""
             coarse = ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]), residual[rows])
             minimum, bound = coarse.minimum_mw, bounds_mw(coarse, grid.base_mva)
-            done = refined[rows] & ~hopeless[rows]
+            done = (stage[rows] == 2) & ~hopeless[rows]
             if np.any(done):
                 quartic, interpolation = fine_minimum_mw(fine[rows[done]])
                 finer = ZonePrediction(ks[rows[done]], losses[rows[done]], quartic, residual[rows[done]])
@@ -697,23 +704,32 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             # tenfold in cost (a diverging power flow runs all its iterations), and a round waits
             # for its slowest
             head = open_rows[:workers.jobs if workers.jobs == 1 else EXACT_ROUND * workers.jobs]
-            ready = np.cumprod(refined[head]).astype(bool)      # the prefix whose chord steps are done
+            ready = np.cumprod(stage[head] == 2).astype(bool)   # the prefix whose chord steps are done
             if ready[0]:
                 head = head[ready]
             else:
-                # tier 2: the chord steps, for the next unrefined pairs in the order of the
-                # bound, REFINE_BATCH of them per worker
+                # tier 2: the chord steps for the next unfinished pairs in the order of the bound,
+                # REFINE_BATCH of them per worker: a pair at tier 1 gets one chord step at three
+                # points (2a), a pair already there two at five points (2b)
                 t_refine = time.perf_counter()
-                rows = open_rows[~refined[open_rows]][:REFINE_BATCH * workers.jobs]
-                chunks = [rows[c:c + REFINE_BATCH] for c in range(0, rows.size, REFINE_BATCH)]
-                answers = workers.predict([(ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS)
-                                           for c in chunks])
-                for c, result in zip(chunks, answers):
-                    fine[c] = result.losses_mw
-                    losses[c] = result.losses_mw[:, [0, 2, 4]]
+                rows = open_rows[stage[open_rows] < 2][:REFINE_BATCH * workers.jobs]
+                first, second = rows[stage[rows] == 0], rows[stage[rows] == 1]
+                chunks = ([(c, 1) for c in np.array_split(first, -(-first.size // REFINE_BATCH))] if first.size else []) \
+                    + ([(c, 2) for c in np.array_split(second, -(-second.size // REFINE_BATCH))] if second.size else [])
+                answers = workers.predict([
+                    (ks[c], np.repeat(points[None, [0, 2, 4]], c.size, axis=0), FIRST_CHORD_ITERATIONS) if to == 1
+                    else (ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS)
+                    for c, to in chunks])
+                for (c, to), result in zip(chunks, answers):
+                    if to == 1:
+                        losses[c] = result.losses_mw
+                    else:
+                        fine[c] = result.losses_mw
+                        losses[c] = result.losses_mw[:, [0, 2, 4]]
                     residual[c] = np.max(result.residual_pu, axis=1)
-                    refined[c] = True
-                refined_count += rows.size
+                    stage[c] = to
+                refined_count += first.size
+                refined_fine_count += second.size
                 bound[rows] = bound_of(rows)
                 refine_s += time.perf_counter() - t_refine
                 continue
@@ -737,7 +753,8 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             progress("placement", decided, total)
         best = min((r.losses_mw for r in solved_here if r.solved), default=math.nan)
         reports.append(ScreeningReport(
-            zone.name, int(ks.size), refined_count, len(solved_here), unsolved, int(rest.size), float(best),
+            zone.name, int(ks.size), refined_count, refined_fine_count, len(solved_here), unsolved, int(rest.size),
+            float(best),
             float(np.min(bound[rest])) if rest.size else math.inf, float(worst), fallback))
         results.extend(solved_here)
     timings = {"inverse_s": inverse_s, "prediction_s": prediction_s, "refine_s": refine_s,

@@ -235,8 +235,10 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
         s1 = v1 * np.conj(current)
         s1 -= base.sbus[:, None]                # the mismatch, in place
         f1 = np.empty((pos.size, q_count))
-        np.take(s1.real, pos.pvpq, axis=0, out=f1[:n_pvpq])
-        np.take(s1.imag, pos.pq, axis=0, out=f1[n_pvpq:])                                    # (n_state, q)
+        # fancy indexing, not np.take: on the strided real and imaginary views it is 3-4 times
+        # faster (PEGASE 2869, 384 columns: 2.4 ms against 9-13 ms)
+        f1[:n_pvpq] = s1.real[pos.pvpq]
+        f1[n_pvpq:] = s1.imag[pos.pq]                                                        # (n_state, q)
         if outer == outer_iterations:
             break
         # chord step on the whole system: J_k(z0)^-1 f1 by Woodbury around J0's LU

@@ -136,23 +136,28 @@ class _JacobianPattern:
         self.indptr = np.r_[0, np.cumsum(counts)].astype(np.int32)
         self.pvpq, self.pq = pvpq, pq
         self.csc_order = np.lexsort((self.j_rows, self.j_cols))
+        # where each Jacobian entry sits in [d_va, d_vm] viewed as interleaved (re, im) floats:
+        # J11 = Re d_va, J12 = Re d_vm, J21 = Im d_va, J22 = Im d_vm; one gather per order
+        nnz = ybus.nnz
+        source = np.r_[2 * self.j11, 2 * nnz + 2 * self.j12, 2 * self.j21 + 1, 2 * nnz + 2 * self.j22 + 1]
+        self.source_csr, self.source_csc = source[self.order], source[self.csc_order]
         self.symbolic = None             # KLU's analysis of the pattern, at the first factorisation
         self.klu_matrix = None           # one kvxopt matrix whose values each factorisation refills
         self.lock = threading.Lock()     # ... so one factorisation at a time
 
-    def raw_values(self, ybus: sp.csr_matrix, v: np.ndarray) -> np.ndarray:
+    def values(self, ybus: sp.csr_matrix, v: np.ndarray, source: np.ndarray) -> np.ndarray:
+        """J's entries in the order `source` (`source_csr` or `source_csc`)."""
         d_va, d_vm = _dsbus_dv_data(ybus, self.rows, self.diag_pos, v)
-        return np.concatenate((d_va.real[self.j11], d_vm.real[self.j12],
-                               d_va.imag[self.j21], d_vm.imag[self.j22]))
+        return np.concatenate((d_va.view(np.float64), d_vm.view(np.float64)))[source]
 
     def matrix(self, ybus: sp.csr_matrix, v: np.ndarray) -> sp.csr_matrix:
         """J in CSR, rows and columns in the order [theta_pvpq, |V|_pq]."""
-        return sp.csr_matrix((self.raw_values(ybus, v)[self.order], self.indices, self.indptr),
+        return sp.csr_matrix((self.values(ybus, v, self.source_csr), self.indices, self.indptr),
                              shape=(self.size, self.size))
 
     def factorise(self, ybus: sp.csr_matrix, v: np.ndarray) -> "JacobianFactor":
         """One sparse LU (KLU) of J(v); RuntimeError if J is singular."""
-        values = kvxopt.matrix(self.raw_values(ybus, v)[self.csc_order])
+        values = kvxopt.matrix(self.values(ybus, v, self.source_csc))
         with self.lock:
             if self.klu_matrix is None:
                 self.klu_matrix = kvxopt.spmatrix(values, kvxopt.matrix(self.j_rows[self.csc_order]),

@@ -8,9 +8,10 @@ The derivation is docs/powerflow.md; the modules of `synth.grid` follow it in or
 1. `make_sbus`: the specified injections S_spec = C_g (P_g + j Q_g) - (P_d + j Q_d).
 2. `newton_raphson`: Newton's method on x = [theta_pv; theta_pq; |V|_pq], J dx = -F(x), until
    max |F| <= tol_pu (checked before the first step too); one sparse LU per step through the
-   cached Jacobian pattern. With `keep_jacobian=True` it also returns the factorised Jacobian
-   at the solution (`NewtonResult.jacobian`), which the adjoint loss sensitivity reuses
-   (`synth.grid.sensitivity.loss_sensitivity`) instead of assembling and factorising J again.
+   cached Jacobian pattern; optionally damped by a line search on |F| (docs/powerflow.md,
+   section 3b). With `keep_jacobian=True` it also returns a factor of the Jacobian at the
+   solution (`NewtonResult.jacobian`: the last step's LU refined against J there, or a new LU),
+   which the adjoint loss sensitivity reuses (`synth.grid.sensitivity.loss_sensitivity`).
 3. `solve_power_flow`: the start point (runpf.m), Newton, the generator outputs (pfsoln.m:
    Q of the generators at a bus is the bus injection plus its load, shared equally, then in
    proportion to their Q ranges; the slack generator takes the active balance), optionally the

@@ -509,8 +509,9 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
     enforce_q_limits : bool
         Without it: one Newton run and the generator outputs.
     keep_jacobian : bool
-        Factorise J at the final solution for the final classification (`NewtonResult.jacobian`
-        of the last run), for the adjoint.
+        Keep a factor of J at the final solution for the final classification
+        (`NewtonResult.jacobian` of the last run, `newton_raphson(..., keep_jacobian=True)`),
+        for the adjoint.
 
     Returns
     -------
@@ -533,8 +534,11 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
     tol_q = Q_LIMIT_TOLERANCE_MVAR / grid.base_mva
     while True:
         sbus = make_sbus(grid, grid.gen_on, qg, grid.pd_pu, grid.qd_pu, pg)
+        # every run keeps its Jacobian (the last one's is J at the final solution for the final
+        # classification; the others' cost an assembly each and are dropped)
         newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter,
-                                divergence_pu=divergence_pu, line_search=line_search)
+                                divergence_pu=divergence_pu, line_search=line_search,
+                                keep_jacobian=keep_jacobian)
         total_iterations += newton.iterations
         v = newton.v
         if not newton.converged:
@@ -567,15 +571,6 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
             bus_type[pv] = PV
         limited = np.r_[limited, newly]
         v0 = v                            # next solve from this solution (runpf.m: V0 = V)
-    if keep_jacobian and newton.converged:
-        pvpq = np.r_[pv, pq].astype(np.int64)
-        pq_index = np.asarray(pq, dtype=np.int64)
-        csr = sorted_csr(ybus)
-        try:
-            factor = _jacobian_pattern(csr, pvpq, pq_index).factorise(csr, newton.v)
-        except RuntimeError:
-            factor = None
-        newton = dataclasses.replace(newton, jacobian=factor)
     return LimitedNewton(newton, total_iterations, pg, qg, np.asarray(ref), np.asarray(pv),
                          np.asarray(pq), sbus, limited)
 

@@ -275,10 +275,13 @@ def orphan_check(store_dir: str) -> None:
             server.kill()                       # SIGKILL, and wait for the server's end
             _, status = os.waitpid(solver, 0)   # the orphan is our child now
             if os.WIFSIGNALED(status):
-                print(f"solver ended by signal {os.WTERMSIG(status)}")
+                print(f"solver ended by signal {os.WTERMSIG(status)}", flush=True)
             else:
-                print(f"solver ended with exit code {os.WEXITSTATUS(status)}")
-            asker.join(PATIENCE_S)              # zero replies from a dead server: at once
+                print(f"solver ended with exit code {os.WEXITSTATUS(status)}", flush=True)
+            # The asker is not waited for: its query to the dead server usually ends at once with
+            # zero replies, but once in a CI run it stayed pending until Zenoh's own timeout
+            # (deadline + 5 s, longer than this helper's patience). Closing the session (the
+            # `with`) ends it; the asker is a daemon thread and proves nothing either way.
     finally:
         server.close()
 

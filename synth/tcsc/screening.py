@@ -342,8 +342,11 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
         v_f = (own[0][1][rows] + dz_own[:, 1]) * np.exp(1j * (own[0][0][rows] + dz_own[:, 0]))
         v_t = (own[1][1][rows] + dz_own[:, 3]) * np.exp(1j * (own[1][0][rows] + dz_own[:, 2]))
         if with_jacobian:
-            dv_f = -v_f[:, None] * (1j * block_rows[:, 0] + block_rows[:, 1] / np.abs(v_f)[:, None])
-            dv_t = -v_t[:, None] * (1j * block_rows[:, 2] + block_rows[:, 3] / np.abs(v_t)[:, None])
+            # a diverged point (|V| = 0 or not finite) gives a non-finite derivative, never used:
+            # the step from it is not taken (`finite` below)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dv_f = -v_f[:, None] * (1j * block_rows[:, 0] + block_rows[:, 1] / np.abs(v_f)[:, None])
+                dv_t = -v_t[:, None] * (1j * block_rows[:, 2] + block_rows[:, 3] / np.abs(v_t)[:, None])
         out, derivative = [], []
         for (neighbours, values, c_theta, c_vm, theta0, magnitude0), v_own, bus, extra, dv_own in (
                 (sides[0], v_f, f, (change.ff, change.ft), 0), (sides[1], v_t, t, (change.tf, change.tt), 1)):
@@ -357,7 +360,8 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
             s_bus = v_own * np.conj(current) - sbus[bus[rows]]
             out += [s_bus.real, s_bus.imag]
             if with_jacobian:
-                dv_near = -v_near[:, :, None] * (1j * c_theta_rows + c_vm_rows / magnitude[:, :, None])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    dv_near = -v_near[:, :, None] * (1j * c_theta_rows + c_vm_rows / magnitude[:, :, None])
                 d_current = (np.einsum("mk,mka->ma", y_near, dv_near)
                              + extra[0][rows][:, None] * dv_f + extra[1][rows][:, None] * dv_t)
                 d_own = dv_f if dv_own == 0 else dv_t
@@ -369,31 +373,31 @@ def _local_newton(base: ScreeningBase, f, t, change, index, valid, block, w, max
         return g_rows, np.stack(derivative, axis=1)          # (m, 4 equations, 4 components of w)
 
     w = np.array(w, dtype=float, copy=True)
-    g = residual(w, pair)
+    g, jac = residual(w, pair, with_jacobian=True)     # G and dG/dw at each point, once
     active = np.max(np.abs(g), axis=1) > tol_pu
     eye = np.eye(4)
     for _ in range(max_iter):
         rows = np.flatnonzero(active)
         if rows.size == 0:
             break
-        w_rows = w[rows]
-        g_rows, jac = residual(w_rows, rows, with_jacobian=True)
+        w_rows, g_rows, jac_rows = w[rows], g[rows], jac[rows]
         mask = valid[rows]
-        jac = np.where(mask[:, :, None] & mask[:, None, :], jac, eye[None, :, :])
+        step_jac = np.where(mask[:, :, None] & mask[:, None, :], jac_rows, eye[None, :, :])
         try:
-            dw = np.linalg.solve(jac, g_rows[:, :, None])[:, :, 0]
+            dw = np.linalg.solve(step_jac, g_rows[:, :, None])[:, :, 0]
         except np.linalg.LinAlgError:
             dw = np.zeros_like(w_rows)
             for i in range(rows.size):
                 try:
-                    dw[i] = np.linalg.solve(jac[i], g_rows[i])
+                    dw[i] = np.linalg.solve(step_jac[i], g_rows[i])
                 except np.linalg.LinAlgError:
                     dw[i] = 0.0
         w_new = w_rows - dw
-        g_new = residual(w_new, rows)
+        g_new, jac_new = residual(w_new, rows, with_jacobian=True)
         finite = np.all(np.isfinite(g_new), axis=1)
         w[rows] = np.where(finite[:, None], w_new, w_rows)
         g[rows] = np.where(finite[:, None], g_new, g_rows)
+        jac[rows] = np.where(finite[:, None, None], jac_new, jac_rows)
         active[rows] = finite & (np.max(np.abs(g[rows]), axis=1) > tol_pu)
     return w
 
@@ -716,8 +720,8 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
                 t_refine = time.perf_counter()
                 rows = open_rows[stage[open_rows] < 2][:REFINE_BATCH * workers.jobs]
                 first, second = rows[stage[rows] == 0], rows[stage[rows] == 1]
-                chunks = ([(c, 1) for c in np.array_split(first, -(-first.size // REFINE_BATCH))] if first.size else []) \
-                    + ([(c, 2) for c in np.array_split(second, -(-second.size // REFINE_BATCH))] if second.size else [])
+                chunks = [(group[c:c + REFINE_BATCH], to) for group, to in ((first, 1), (second, 2))
+                          for c in range(0, group.size, REFINE_BATCH)]
                 answers = workers.predict([
                     (ks[c], np.repeat(points[None, [0, 2, 4]], c.size, axis=0), FIRST_CHORD_ITERATIONS) if to == 1
                     else (ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS)

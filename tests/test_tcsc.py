@@ -279,6 +279,35 @@ def test_loss_sensitivity_matches_finite_differences():
 
 # ----------------------------------------------------------------- flow control ------------
 
+@pytest.mark.parametrize(("buses", "x_from", "x_to"), [((22, 23), 0.0, -0.12), ((1, 2), 0.0, 0.25),
+                                                      ((49, 50), 0.05, -0.2)])
+def test_first_newton_step_through_the_base_lu_equals_the_factorised_one(context57, grid57, base57,
+                                                                       buses, x_from, x_to):
+    """The Jacobian of the grid with branch k's reactance changed is J + E D E^T, the 4x4 block
+    of `change_powers` at f and t; solved by Woodbury through the LU of J (no factorisation),
+    J' x = b agrees with a fresh LU of J' to rounding (1-2: bus 1 is the slack, bus 2 a PV bus,
+    one row left; 22-23 and 49-50 PQ-PQ, four; 49-50 from a factor already off the base reactance), and a power
+    flow whose first step goes that way takes the same iterations to the same solution."""
+    from synth.grid.jacobian import factorise_jacobian
+    k = grid57.find_branch(*buses)
+    pvpq, pq = np.r_[grid57.pv, grid57.pq], grid57.pq
+    x_k = context57.x_base_pu[k]
+    start = with_branch_reactance(build_admittance(grid57), grid57, k, x_k + x_from)
+    target = with_branch_reactance(build_admittance(grid57), grid57, k, x_k + x_to)
+    v = base57.v
+    updated = placement.first_step_factor(context57, k, factorise_jacobian(start.ybus, v, pvpq, pq),
+                                          x_from, x_to, v)
+    fresh = factorise_jacobian(target.ybus, v, pvpq, pq)
+    b = np.random.default_rng(7).standard_normal(pvpq.size + pq.size)
+    reference = fresh.solve(b)
+    np.testing.assert_allclose(updated.solve(b), reference, rtol=0, atol=1e-12 * np.max(np.abs(reference)))
+    assert updated.rows.size == (1 if buses == (1, 2) else 4)
+    runs = [pf.newton_raphson(target.ybus, context57.sbus, v, grid57.ref, grid57.pv, grid57.pq, tol_pu=1e-10,
+                              max_iter=20, line_search=True, first_factor=first) for first in (None, updated)]
+    assert runs[0].converged and runs[1].converged and runs[0].iterations == runs[1].iterations >= 2
+    np.testing.assert_allclose(runs[1].v, runs[0].v, rtol=0, atol=1e-12)
+
+
 def test_flow_control_holds_a_reachable_setpoint(grid57):
     """Setpoint = the flow at alpha = 160 deg; the controller must find 160 deg again."""
     k = grid57.find_branch(22, 23)

@@ -16,7 +16,10 @@ through `pi_admittance`:
 - Y_bus, Y_f, Y_t (`synth.grid.admittance.build_admittance`) and their update for one branch's
   new reactance (`with_branch_reactance`), dY_bus/dx_k (`dybus_dx`);
 - dS/dx at the branch's two buses (`synth.grid.sensitivity.series_reactance_derivative`) and
-  the from-end flow with its gradient (`branch_flow_gradient`).
+  the from-end flow with its gradient (`branch_flow_gradient`);
+- the powers a finite change adds at the two buses and their derivatives (`change_powers`): the
+  4x4 change of the Newton Jacobian, for the screening's Woodbury steps and the first Newton
+  step of a compensated power flow.
 
 The series loss |V_f/N - V_t|^2 conj(y_s) (MATPOWER's `get_losses.m`) is `series_loss_pu`.
 """
@@ -77,6 +80,43 @@ def pi_admittance(ys, b_pu, ratio) -> PiAdmittance:
     """
     tt = ys + 1j * b_pu / 2.0
     return PiAdmittance(ff=tt / (ratio * np.conj(ratio)), ft=-ys / np.conj(ratio), tf=-ys / ratio, tt=tt)
+
+
+def change_powers(change: PiAdmittance, v_f, v_t):
+    """The powers a branch change matrix adds at its two buses, and their derivatives.
+
+    With the change `change` (`pi_admittance(dy_s, 0, N)`) the mismatch of bus f gains
+    dS_f = V_f conj(ff V_f + ft V_t), that of bus t dS_t = V_t conj(tf V_f + tt V_t); both
+    depend on (theta_f, |V_f|, theta_t, |V_t|) only, so the Newton Jacobian changes by the 4x4
+    block of their derivatives (docs/tcsc.md, section 6b):
+
+        d dS_f/d theta_f = j dS_f - j |V_f|^2 conj(ff),   d dS_f/d|V_f| = e_f conj(I_f) + |V_f| conj(ff),
+        d dS_f/d theta_t = -j V_f conj(ft V_t),            d dS_f/d|V_t| = V_f conj(ft) conj(e_t),
+
+    e = V/|V|, and likewise at t. Arrays of branches (or scalars) alike.
+
+    Returns
+    -------
+    tuple
+        (dS_f, dS_t, dS_f/d(theta_f, |V_f|, theta_t, |V_t|), dS_t/d(...)): the derivatives
+        (m, 4) complex.
+    """
+    v_f, v_t = np.atleast_1d(v_f), np.atleast_1d(v_t)
+    ff, ft, tf, tt = (np.atleast_1d(change.ff), np.atleast_1d(change.ft),
+                      np.atleast_1d(change.tf), np.atleast_1d(change.tt))
+    i_f = ff * v_f + ft * v_t
+    i_t = tf * v_f + tt * v_t
+    ds_f, ds_t = v_f * np.conj(i_f), v_t * np.conj(i_t)
+    e_f, e_t = v_f / np.abs(v_f), v_t / np.abs(v_t)
+    d_f = np.stack([1j * ds_f - 1j * np.abs(v_f) ** 2 * np.conj(ff),
+                    e_f * np.conj(i_f) + np.abs(v_f) * np.conj(ff),
+                    -1j * v_f * np.conj(ft * v_t),
+                    v_f * np.conj(ft) * np.conj(e_t)], axis=1)
+    d_t = np.stack([-1j * v_t * np.conj(tf * v_f),
+                    v_t * np.conj(tf) * np.conj(e_f),
+                    1j * ds_t - 1j * np.abs(v_t) ** 2 * np.conj(tt),
+                    e_t * np.conj(i_t) + np.abs(v_t) * np.conj(tt)], axis=1)
+    return ds_f, ds_t, d_f, d_t
 
 
 def series_loss_pu(ys, ratio, v_from, v_to):

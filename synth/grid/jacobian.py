@@ -236,6 +236,48 @@ class JacobianFactor:
                 and np.array_equal(self.pq, pq))
 
 
+@dataclasses.dataclass(frozen=True)
+class LowRankUpdatedFactor:
+    """Solves with J + E D E^T through the factor of J: E selects r <= 4 state rows (a branch's
+    buses), D is r x r. By the Sherman-Morrison-Woodbury identity, with C = J^-1 E and
+    B = E^T C,
+
+        (J + E D E^T)^-1 b = y - C (I + D B)^-1 D E^T y,   y = J^-1 b
+
+    (check: multiply by J + E D E^T on the left; the terms in E cancel). One solve with J per
+    right-hand side instead of a factorisation: the first Newton step of a power flow whose
+    branch reactance changed since J was factorised (docs/powerflow.md, section 3c)."""
+    factor: JacobianFactor
+    rows: np.ndarray             # (r,) state rows
+    d: np.ndarray                # (r, r)
+    columns: np.ndarray          # C = J^-1 E, (n, r)
+    capacitance: np.ndarray      # I + D B, (r, r)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """(J + E D E^T)^-1 rhs for a vector rhs."""
+        y = self.factor.solve(rhs)
+        return y - self.columns @ np.linalg.solve(self.capacitance, self.d @ y[self.rows])
+
+
+def low_rank_updated(factor: JacobianFactor, rows: np.ndarray, d: np.ndarray) -> LowRankUpdatedFactor:
+    """The `LowRankUpdatedFactor` of J + E D E^T, J the matrix `factor` factorises.
+
+    Parameters
+    ----------
+    factor : JacobianFactor
+    rows : ndarray of int, (r,)
+        Distinct state rows (and columns) E selects.
+    d : ndarray, (r, r)
+        The change restricted to those rows and columns.
+    """
+    rows = np.asarray(rows, dtype=np.int64)
+    selector = np.zeros((factor.pvpq.size + factor.pq.size, rows.size))
+    selector[rows, np.arange(rows.size)] = 1.0
+    columns = factor.solve(selector)
+    return LowRankUpdatedFactor(factor, rows, np.asarray(d, dtype=float), columns,
+                                np.eye(rows.size) + d @ columns[rows])
+
+
 JACOBIAN_PATTERNS = PatternCache()
 
 

@@ -92,7 +92,8 @@ class NewtonResult:
 def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: np.ndarray,
                    pv: np.ndarray, pq: np.ndarray, *, tol_pu: float = 1e-8,
                    max_iter: int = 30, keep_jacobian: bool = False,
-                   divergence_pu: float = np.inf, line_search: bool = False) -> NewtonResult:
+                   divergence_pu: float = np.inf, line_search: bool = False,
+                   first_factor=None) -> NewtonResult:
     """Newton's method on F(x) = [Re mis(pvpq); Im mis(pq)] (MATPOWER's newtonpf.m).
 
     With `line_search` each Newton step dx is damped (docs/powerflow.md, section 3b): the
@@ -128,6 +129,11 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         that step was at most KEEP_REFINED_STEP, its LU is returned refined against J at the
         solution (`JacobianFactor.refined_at`: the same solves to rounding, an assembly instead
         of a factorisation); otherwise J at the solution is factorised.
+    first_factor : object with ``solve``, optional
+        Solves with J at `v0` (for this `ybus` and classification), used for the first Newton
+        step instead of factorising J there: a `LowRankUpdatedFactor` when `v0` is a solution
+        of the grid with one branch's reactance different (docs/powerflow.md, section 3c). The
+        step is the same to rounding, one factorisation fewer.
 
     Returns
     -------
@@ -153,8 +159,11 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
     while norm > tol_pu and iterations < max_iter:
         iterations += 1
         try:
-            factor = pattern.factorise(ybus, v)
-            dx = -factor.solve(f)
+            if iterations == 1 and first_factor is not None:
+                factor, dx = None, -first_factor.solve(f)      # no LU of its own to keep
+            else:
+                factor = pattern.factorise(ybus, v)
+                dx = -factor.solve(f)
         except RuntimeError as exc:      # KLU: "Factor is exactly singular"
             return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
                                 reason=f"singular Jacobian ({exc}); an island without a slack bus?")

@@ -27,6 +27,8 @@ from scipy.stats import spearmanr
 
 from synth.errors import SynthError
 from synth.grid.admittance import Admittance, branch_flows, build_admittance, with_branch_reactance
+from synth.grid.branch import change_powers, pi_admittance, series_admittance
+from synth.grid.jacobian import JacobianFactor, factorise_jacobian, low_rank_updated
 from synth.grid.network import Grid
 from synth.grid.powerflow import PowerFlowNotConverged, initial_voltage, newton_raphson, newton_with_q_limits
 from synth.grid.sensitivity import (LossSensitivity, loss_change_along_admittance_mw, loss_sensitivity,
@@ -73,16 +75,18 @@ class CompensatedFlow:
 
 
 def solve_compensated(context: PlacementContext, adm: Admittance, v0: np.ndarray, *,
-                      keep_jacobian: bool = True) -> CompensatedFlow:
+                      keep_jacobian: bool = True, first_factor=None) -> CompensatedFlow:
     """The power flow of the grid with the admittance `adm` (devices in series), warm-started at
     `v0`: plain Newton-Raphson, or with `context.q_limits` the Q-limit loop from the case's own
     classification (voltage-controlled buses back at their set-points), so that every point of
-    the NLP is the power flow `solve_power_flow(..., enforce_q_limits=True)` would find."""
+    the NLP is the power flow `solve_power_flow(..., enforce_q_limits=True)` would find.
+    `first_factor` (plain Newton only) solves with J at `v0` for the first step
+    (`first_step_factor`)."""
     grid = context.grid
     if not context.q_limits:
         newton = newton_raphson(adm.ybus, context.sbus, v0, grid.ref, grid.pv, grid.pq,
                                 tol_pu=NR_TOL_PU, max_iter=NR_MAX_ITER, keep_jacobian=keep_jacobian,
-                                line_search=context.line_search)
+                                line_search=context.line_search, first_factor=first_factor)
         return CompensatedFlow(newton.v, newton.converged, newton.iterations, newton.max_mismatch_pu,
                                newton.jacobian, None, context.sbus)
     start = initial_voltage(grid, np.abs(v0), np.angle(v0), grid.pq)
@@ -95,6 +99,41 @@ def solve_compensated(context: PlacementContext, adm: Admittance, v0: np.ndarray
     newton = solved.newton
     return CompensatedFlow(newton.v, newton.converged, solved.iterations, newton.max_mismatch_pu,
                            newton.jacobian, state_positions(grid, solved.pv, solved.pq), solved.sbus)
+
+
+def base_jacobian(context: PlacementContext, base_adm: Admittance) -> JacobianFactor | None:
+    """The LU of J at the base case (`context.v_base`, the admittance `base_adm` with
+    `context.x_base_pu`), from which every NLP's first power flow takes its first Newton step
+    (`first_step_factor`); None with `q_limits`, whose power flows start from the case's own
+    classification each time."""
+    if context.q_limits:
+        return None
+    grid = context.grid
+    return factorise_jacobian(base_adm.ybus, context.v_base, np.concatenate((grid.pv, grid.pq)), grid.pq)
+
+
+def first_step_factor(context: PlacementContext, k: int, factor: JacobianFactor, x_from_pu: float,
+                      x_to_pu: float, v0: np.ndarray):
+    """Solves with the Jacobian at `v0` of the grid whose branch k carries the TCSC reactance
+    `x_to_pu`, given the LU `factor` of J at `v0` with `x_from_pu` there (docs/powerflow.md,
+    section 3c).
+
+    The reactance change alters only the branch's 2x2 matrix, by pi_admittance(y_s' - y_s, 0, N),
+    so J changes only in the rows and columns of buses f and t, by the 4x4 derivative of the
+    powers that change adds there (`change_powers`): J' = J + E D E^T, solved by Woodbury
+    (`low_rank_updated`) without a factorisation.
+    """
+    grid = context.grid
+    f, t = int(grid.from_bus[k]), int(grid.to_bus[k])
+    x_k = context.x_base_pu[k]
+    dy = series_admittance(grid.r_pu[k], x_k + x_to_pu) - series_admittance(grid.r_pu[k], x_k + x_from_pu)
+    ratio = grid.tap[k] * np.exp(1j * grid.shift_rad[k])          # as build_admittance
+    _, _, d_f, d_t = change_powers(pi_admittance(dy, 0.0, ratio), v0[f], v0[t])
+    d = np.stack([d_f[0].real, d_f[0].imag, d_t[0].real, d_t[0].imag])       # rows P_f, Q_f, P_t, Q_t
+    positions = state_positions(grid)
+    rows = np.array([positions.p_row[f], positions.q_row[f], positions.p_row[t], positions.q_row[t]])
+    keep = rows >= 0
+    return low_rank_updated(factor, rows[keep], d[np.ix_(keep, keep)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,14 +171,16 @@ class _Evaluation:
     v: np.ndarray
     iterations: int
     max_mismatch_pu: float
+    jacobian: object = None       # the LU kept at the solution (JacobianFactor)
 
 
 class _BranchObjective:
     """L(X): series losses with the TCSC reactance X in series with branch k, and dL/dX from
-    the adjoint, each evaluation warm-started from the nearest earlier one."""
+    the adjoint, each evaluation warm-started from the nearest earlier one (or the base case),
+    its first Newton step solved through the LU kept there (`first_step_factor`)."""
 
-    def __init__(self, context: PlacementContext, k: int, base_adm):
-        self.context, self.k, self.base_adm = context, k, base_adm
+    def __init__(self, context: PlacementContext, k: int, base_adm, base_factor=None):
+        self.context, self.k, self.base_adm, self.base_factor = context, k, base_adm, base_factor
         self.evaluations: list[_Evaluation] = []
 
     def __call__(self, x_tcsc_pu: float) -> _Evaluation:
@@ -147,11 +188,15 @@ class _BranchObjective:
         for done in self.evaluations:
             if done.x_tcsc_pu == x_tcsc_pu:
                 return done
-        v0 = c.v_base
+        v0, factor, x_from = c.v_base, self.base_factor, 0.0
         if self.evaluations:
-            v0 = min(self.evaluations, key=lambda e: abs(e.x_tcsc_pu - x_tcsc_pu)).v
+            nearest = min(self.evaluations, key=lambda e: abs(e.x_tcsc_pu - x_tcsc_pu))
+            v0, factor, x_from = nearest.v, nearest.jacobian, nearest.x_tcsc_pu
         adm = with_branch_reactance(self.base_adm, c.grid, k, c.x_base_pu[k] + x_tcsc_pu)
-        newton = solve_compensated(c, adm, v0)
+        first = None
+        if factor is not None and not c.q_limits:
+            first = first_step_factor(c, k, factor, x_from, x_tcsc_pu, v0)
+        newton = solve_compensated(c, adm, v0, first_factor=first)
         if not newton.converged:
             raise SynthError(f"power flow does not converge with X_TCSC = {x_tcsc_pu:.6f} pu "
                              f"(mismatch {newton.max_mismatch_pu:.2e} pu after {newton.iterations} iterations)")
@@ -159,13 +204,14 @@ class _BranchObjective:
         losses_mvar = series_losses_mw(c.grid, adm, newton.v)[1]
         evaluation = _Evaluation(x_tcsc_pu, sensitivity.losses_mw, losses_mvar,
                                  float(sensitivity.dloss_dx_mw_per_pu[k]), newton.v,
-                                 newton.iterations, newton.max_mismatch_pu)
+                                 newton.iterations, newton.max_mismatch_pu, newton.jacobian)
         self.evaluations.append(evaluation)
         return evaluation
 
 
 def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
-                    base_adm: Admittance | None = None) -> BranchPlacement:
+                    base_adm: Admittance | None = None, base_factor: JacobianFactor | None = None
+                    ) -> BranchPlacement:
     """min over alpha in [alpha_min, alpha_max] of P_loss(alpha), solved in X = X_TCSC(alpha).
 
     X(alpha) is strictly increasing on the zone, so the NLP is the same over
@@ -183,6 +229,9 @@ def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
     zone : TcscZone
     base_adm : Admittance, optional
         The admittance with `context.x_base_pu` (built when not given).
+    base_factor : JacobianFactor, optional
+        `base_jacobian(context, base_adm)` (factorised when not given): callers solving many
+        NLPs factorise it once.
 
     Returns
     -------
@@ -192,9 +241,11 @@ def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
     grid = context.grid
     if base_adm is None:
         base_adm = build_admittance(grid, context.x_base_pu)
+    if base_factor is None:
+        base_factor = base_jacobian(context, base_adm)
     bus_f, bus_t = int(grid.bus_ids[grid.from_bus[k]]), int(grid.bus_ids[grid.to_bus[k]])
     x_lo, x_hi = zone.reactance_range_pu(context.x_l_pu, context.x_c_pu)
-    objective = _BranchObjective(context, k, base_adm)
+    objective = _BranchObjective(context, k, base_adm, base_factor)
     try:
         low, high = objective(x_lo), objective(x_hi)
         if low.gradient_mw_per_pu < 0 < high.gradient_mw_per_pu:
@@ -230,9 +281,10 @@ def _place_tasks(context: PlacementContext, tasks: list[tuple[int, TcscZone]],
                  progress: Callable[[int, int], None] | None = None) -> list[BranchPlacement]:
     """A batch of (branch, zone) NLPs in this process (also the unit of work of one worker)."""
     base_adm = build_admittance(context.grid, context.x_base_pu)
+    base_factor = base_jacobian(context, base_adm)
     results = []
     for k, zone in tasks:
-        results.append(place_on_branch(context, k, zone, base_adm))
+        results.append(place_on_branch(context, k, zone, base_adm, base_factor))
         if progress is not None:
             progress(len(results), len(tasks))
     return results

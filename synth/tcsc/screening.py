@@ -44,7 +44,7 @@ from collections.abc import Callable
 import numpy as np
 
 from synth.grid.admittance import Admittance, build_admittance
-from synth.grid.branch import pi_admittance, series_admittance
+from synth.grid.branch import change_powers, pi_admittance, series_admittance
 from synth.grid.jacobian import factorise_jacobian
 from synth.grid.network import Grid
 from synth.grid.sensitivity import StatePositions, loss_sensitivity, state_positions
@@ -125,24 +125,6 @@ def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: State
                          sensitivity.adjoint, sensitivity.losses_mw, factor)
 
 
-def _change_powers(change, v_f, v_t):
-    """(dS_f, dS_t) of a branch change matrix at the end voltages, and their derivatives with
-    respect to (theta_f, |V_f|, theta_t, |V_t|), each (m, 4) complex."""
-    i_f = change.ff * v_f + change.ft * v_t
-    i_t = change.tf * v_f + change.tt * v_t
-    ds_f, ds_t = v_f * np.conj(i_f), v_t * np.conj(i_t)
-    e_f, e_t = v_f / np.abs(v_f), v_t / np.abs(v_t)
-    d_f = np.stack([1j * ds_f - 1j * np.abs(v_f) ** 2 * np.conj(change.ff),
-                    e_f * np.conj(i_f) + np.abs(v_f) * np.conj(change.ff),
-                    -1j * v_f * np.conj(change.ft * v_t),
-                    v_f * np.conj(change.ft) * np.conj(e_t)], axis=1)
-    d_t = np.stack([-1j * v_t * np.conj(change.tf * v_f),
-                    v_t * np.conj(change.tf) * np.conj(e_f),
-                    1j * ds_t - 1j * np.abs(v_t) ** 2 * np.conj(change.tt),
-                    e_t * np.conj(i_t) + np.abs(v_t) * np.conj(change.tt)], axis=1)
-    return ds_f, ds_t, d_f, d_t
-
-
 @dataclasses.dataclass(frozen=True)
 class Prediction:
     """Estimated losses (MW) and the residual max |F_k(z)| (pu) left where the estimate was
@@ -197,7 +179,7 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     y_new = series_admittance(grid.r_pu[ks][owner], adm.x_pu[ks][owner] + x_added.reshape(-1))
     change = pi_admittance(y_new - adm.ys_pu[ks][owner], 0.0, adm.ratio[ks][owner])
     v0 = base.v
-    ds_f, ds_t, d_f, d_t = _change_powers(change, v0[fq], v0[tq])
+    ds_f, ds_t, d_f, d_t = change_powers(change, v0[fq], v0[tq])
     rho = np.where(valid_q, np.stack([ds_f.real, ds_f.imag, ds_t.real, ds_t.imag], axis=1), 0.0)
     jac = np.where(mask_q, np.stack([d_f.real, d_f.imag, d_t.real, d_t.imag], axis=1), 0.0)
     eye = np.eye(4)[None, :, :]
@@ -521,7 +503,9 @@ class _Workers:
     pickled. Each call returns its results in the order of its tasks."""
 
     def __init__(self, base: ScreeningBase, context, base_adm: Admittance, jobs: int):
+        from synth.tcsc.placement import base_jacobian
         self.base, self.context, self.base_adm = base, context, base_adm
+        self.base_factor = base_jacobian(context, base_adm)      # every NLP's first Newton step
         self.jobs = max(1, int(jobs))
         self.pool = None
         if self.jobs > 1:
@@ -531,7 +515,7 @@ class _Workers:
             if "fork" in methods:
                 self.pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"),
-                    initializer=_adopt_worker_state, initargs=(base, context, base_adm))
+                    initializer=_adopt_worker_state, initargs=(base, context, base_adm, self.base_factor))
             else:                        # no fork: the work stays in this process
                 self.jobs = 1
 
@@ -542,10 +526,11 @@ class _Workers:
         return list(self.pool.map(_predict_in_worker, tasks))
 
     def place(self, tasks: list[tuple[int, TcscZone]]) -> list:
-        """`place_on_branch(context, k, zone, base_adm)` for each task."""
+        """`place_on_branch(context, k, zone, base_adm, base_factor)` for each task."""
         from synth.tcsc.placement import place_on_branch
         if self.pool is None:
-            return [place_on_branch(self.context, int(k), zone, self.base_adm) for k, zone in tasks]
+            return [place_on_branch(self.context, int(k), zone, self.base_adm, self.base_factor)
+                    for k, zone in tasks]
         return list(self.pool.map(_place_in_worker, tasks))
 
     def close(self) -> None:
@@ -558,8 +543,8 @@ class _Workers:
 _WORKER_STATE: dict = {}
 
 
-def _adopt_worker_state(base, context, base_adm) -> None:
-    _WORKER_STATE.update(base=base, context=context, base_adm=base_adm)
+def _adopt_worker_state(base, context, base_adm, base_factor) -> None:
+    _WORKER_STATE.update(base=base, context=context, base_adm=base_adm, base_factor=base_factor)
 
 
 def _predict_in_worker(task):
@@ -570,7 +555,8 @@ def _predict_in_worker(task):
 def _place_in_worker(task):
     from synth.tcsc.placement import place_on_branch
     k, zone = task
-    return place_on_branch(_WORKER_STATE["context"], int(k), zone, _WORKER_STATE["base_adm"])
+    return place_on_branch(_WORKER_STATE["context"], int(k), zone, _WORKER_STATE["base_adm"],
+                           _WORKER_STATE["base_factor"])
 
 
 def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,

@@ -308,6 +308,36 @@ def test_first_newton_step_through_the_base_lu_equals_the_factorised_one(context
     np.testing.assert_allclose(runs[1].v, runs[0].v, rtol=0, atol=1e-12)
 
 
+def test_a_brent_point_that_is_not_stationary_is_refused(context57, grid57, monkeypatch):
+    """Where Brent's search on dL/dX ends at a point whose |dL/dX| exceeds the tolerance (the
+    power flows along the zone jumped between solutions), the NLP reports no solution instead of
+    a point that is no optimum: here brentq is made to return the middle of the bracket."""
+    k = grid57.find_branch(49, 50)
+    honest = placement.place_on_branch(context57, k, INDUCTIVE)
+    assert honest.solved and honest.kkt_residual_mw_per_pu <= placement.KKT_TOLERANCE_MW_PER_PU
+    monkeypatch.setattr(placement, "brentq", lambda f, a, b, **kw: 0.5 * (a + b))
+    refused = placement.place_on_branch(context57, k, INDUCTIVE)
+    assert not refused.solved and "no stationary point" in refused.reason
+
+
+def test_nlp_whose_power_flows_jump_between_solutions_is_not_reported_as_an_optimum():
+    """PEGASE 2869, 3224-8525, capacitive zone: solved from the base case at 15 points, L(X) falls
+    over the whole zone (dL/dX between -21344 and -9709 MW/pu; 2909.635 MW at the lower end).
+    Warm-started from that end's solution, the upper end's power flow lands on another solution
+    (dL/dX > 0), so Brent's search is started on a bracket that joins two branches of solutions
+    and ends at a point with |dL/dX| in the thousands (it was reported as the optimum, 3001.70 MW,
+    before the KKT check). The NLP now says it found no stationary point."""
+    grid = load_grid("case2869pegase")
+    base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
+    context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
+    k = grid.find_branch(3224, 8525)
+    result = placement.place_on_branch(context, k, CAPACITIVE)
+    assert not result.solved and "no stationary point" in result.reason
+    x_lo, _ = CAPACITIVE.reactance_range_pu(X_L, X_C)
+    low = placement._BranchObjective(context, k, build_admittance(grid))(x_lo)
+    assert low.losses_mw == pytest.approx(2909.635, abs=1e-3) and low.gradient_mw_per_pu < -20000
+
+
 def test_flow_control_holds_a_reachable_setpoint(grid57):
     """Setpoint = the flow at alpha = 160 deg; the controller must find 160 deg again."""
     k = grid57.find_branch(22, 23)

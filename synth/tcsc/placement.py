@@ -39,6 +39,10 @@ from synth.tcsc.device import TcscZone, firing_angle_deg, tcsc_reactance_pu
 NR_TOL_PU = 1e-10
 NR_MAX_ITER = 20
 MISMATCH_BOUND_PU = 1e-8
+# |dL/dX| accepted at an interior optimum found by Brent's method (MW per pu of reactance);
+# measured at Brent's roots on every line of case118 to PEGASE 2869: at most 1.4e-5, except on
+# one branch whose power flows jumped between two solutions (1866; docs/tcsc.md, section 6)
+KKT_TOLERANCE_MW_PER_PU = 1e-2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -217,9 +221,12 @@ def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
     X(alpha) is strictly increasing on the zone, so the NLP is the same over
     X in [X(alpha_min), X(alpha_max)]; its KKT conditions in one variable are
     L'(X_lo) >= 0 at the lower end, L'(X_hi) <= 0 at the upper end, L'(X*) = 0 inside.
-    Both ends are evaluated (value and adjoint gradient); when L' < 0 at X_lo and L' > 0 at
-    X_hi the interior minimum is bracketed and found by Brent's method on L' (scipy brentq);
-    when both ends satisfy their KKT condition the lower of the two is taken.
+    Both ends are evaluated (value and adjoint gradient; X_lo from the base case, X_hi from the
+    solution at X_lo, a continuation that finds solutions a start from the base misses); when
+    L' < 0 at X_lo and L' > 0 at X_hi the interior minimum is bracketed and found by Brent's
+    method on L' (scipy brentq; each iterate warm-started from the nearest point solved), and
+    accepted only where |L'| <= KKT_TOLERANCE_MW_PER_PU; when both ends satisfy their KKT
+    condition the lower of the two is taken.
 
     Parameters
     ----------
@@ -236,7 +243,9 @@ def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
     Returns
     -------
     BranchPlacement
-        ``solved=False`` with the reason when a power flow in the zone has no solution.
+        ``solved=False`` with the reason when a power flow in the zone has no solution, or when
+        Brent's search ends where dL/dX is not zero (the solutions along the zone are not one
+        smooth branch).
     """
     grid = context.grid
     if base_adm is None:
@@ -253,6 +262,11 @@ def place_on_branch(context: PlacementContext, k: int, zone: TcscZone,
                             xtol=1e-9, rtol=1e-12, maxiter=50)
             best = objective(x_star)
             kkt = abs(best.gradient_mw_per_pu)
+            if not kkt <= KKT_TOLERANCE_MW_PER_PU:
+                raise SynthError(f"Brent's search on dL/dX ended at X_TCSC = {x_star:.6f} pu with "
+                                 f"dL/dX = {best.gradient_mw_per_pu:.3e} MW/pu: no stationary point "
+                                 f"found (the power-flow solutions along the zone are not one "
+                                 f"smooth branch)")
         else:
             candidates = []
             if low.gradient_mw_per_pu >= 0:

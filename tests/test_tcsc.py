@@ -308,6 +308,27 @@ def test_first_newton_step_through_the_base_lu_equals_the_factorised_one(context
     np.testing.assert_allclose(runs[1].v, runs[0].v, rtol=0, atol=1e-12)
 
 
+def test_a_singular_updated_jacobian_is_reported_like_a_singular_lu(grid57, base57):
+    """J + E D E^T with I + D B = 0 is singular (its determinant is det J det(I + D B)): the
+    Woodbury solve raises the RuntimeError a singular KLU factor raises, which Newton reports as
+    not converged instead of failing. (D = -B^-1 gives I + D B = 0 only to rounding, which LAPACK
+    does not call singular, so the exact zero is set.)"""
+    import dataclasses
+
+    from synth.grid.jacobian import factorise_jacobian, low_rank_updated
+    pvpq, pq = np.r_[grid57.pv, grid57.pq], grid57.pq
+    factor = factorise_jacobian(build_admittance(grid57).ybus, base57.v, pvpq, pq)
+    rows = np.array([10, 11])
+    probe = low_rank_updated(factor, rows, np.zeros((2, 2)))
+    singular = dataclasses.replace(probe, d=-np.linalg.inv(probe.columns[rows]), capacitance=np.zeros((2, 2)))
+    with pytest.raises(RuntimeError, match="exactly singular"):
+        singular.solve(np.ones(pvpq.size + pq.size))
+    adm = build_admittance(grid57)
+    run = pf.newton_raphson(adm.ybus, pf.make_sbus(grid57), base57.v * 0.98, grid57.ref, grid57.pv, grid57.pq,
+                            tol_pu=1e-10, max_iter=20, first_factor=singular)
+    assert not run.converged and run.reason.startswith("singular Jacobian")
+
+
 def test_a_brent_point_that_is_not_stationary_is_refused(context57, grid57, monkeypatch):
     """Where Brent's search on dL/dX ends at a point whose |dL/dX| exceeds the tolerance (the
     power flows along the zone jumped between solutions), the NLP reports no solution instead of

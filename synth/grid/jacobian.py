@@ -254,9 +254,14 @@ class LowRankUpdatedFactor:
     capacitance: np.ndarray      # I + D B, (r, r)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """(J + E D E^T)^-1 rhs for a vector rhs."""
+        """(J + E D E^T)^-1 rhs for a vector rhs; RuntimeError, like a singular LU's, when
+        I + D B is singular (then so is J + E D E^T)."""
         y = self.factor.solve(rhs)
-        return y - self.columns @ np.linalg.solve(self.capacitance, self.d @ y[self.rows])
+        try:
+            correction = np.linalg.solve(self.capacitance, self.d @ y[self.rows])
+        except np.linalg.LinAlgError as exc:
+            raise RuntimeError(f"Factor is exactly singular (I + D B: {exc})") from None
+        return y - self.columns @ correction
 
 
 def low_rank_updated(factor: JacobianFactor, rows: np.ndarray, d: np.ndarray) -> LowRankUpdatedFactor:

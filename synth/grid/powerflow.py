@@ -544,7 +544,8 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
     while True:
         sbus = make_sbus(grid, grid.gen_on, qg, grid.pd_pu, grid.qd_pu, pg)
         # every run keeps its Jacobian (the last one's is J at the final solution for the final
-        # classification; the others' cost an assembly each and are dropped)
+        # classification; the others' cost an assembly, or a factorisation when their last step
+        # was long, and are dropped: which run is the last is known only after it)
         newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter,
                                 divergence_pu=divergence_pu, line_search=line_search,
                                 keep_jacobian=keep_jacobian)

@@ -40,7 +40,7 @@ NR_TOL_PU = 1e-10
 NR_MAX_ITER = 20
 MISMATCH_BOUND_PU = 1e-8
 # |dL/dX| accepted at an interior optimum found by Brent's method (MW per pu of reactance);
-# measured at Brent's roots on every line of case118 to PEGASE 2869: at most 1.4e-5, except on
+# measured at Brent's roots on every line of case57 to PEGASE 2869: at most 4.5e-5, except on
 # one branch whose power flows jumped between two solutions (1866; docs/tcsc.md, section 6)
 KKT_TOLERANCE_MW_PER_PU = 1e-2
 

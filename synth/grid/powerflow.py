@@ -91,8 +91,7 @@ class NewtonResult:
 
 def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: np.ndarray,
                    pv: np.ndarray, pq: np.ndarray, *, tol_pu: float = 1e-8,
-                   max_iter: int = 30, keep_jacobian: bool = False,
-                   divergence_pu: float = np.inf, line_search: bool = False,
+                   max_iter: int = 30, keep_jacobian: bool = False, line_search: bool = False,
                    first_factor=None) -> NewtonResult:
     """Newton's method on F(x) = [Re mis(pvpq); Im mis(pq)] (MATPOWER's newtonpf.m).
 
@@ -117,9 +116,6 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         Stop when max |F| <= tol_pu (checked before the first step too).
     max_iter : int
         Most Newton steps; a non-finite iterate stops at once.
-    divergence_pu : float
-        Stop (not converged, reason "diverged") as soon as max |F| exceeds this; the default
-        never stops early.
     line_search : bool
         Damp each step by backtracking on |F|_2 (above); False is MATPOWER's full step.
     keep_jacobian : bool
@@ -186,9 +182,6 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
         norm = float(np.max(np.abs(f))) if f.size else 0.0
         if not np.isfinite(norm):
             break
-        if norm > divergence_pu:
-            return NewtonResult(v=v, converged=False, iterations=iterations, max_mismatch_pu=norm,
-                                reason=f"diverged: mismatch {norm:.3e} pu above {divergence_pu:g} pu")
     converged = bool(np.isfinite(norm) and norm <= tol_pu)
     jacobian = None
     if keep_jacobian and converged and f.size:
@@ -496,8 +489,7 @@ class LimitedNewton:
 
 def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol_pu: float = 1e-8,
                          max_iter: int = 30, enforce_q_limits: bool = True,
-                         keep_jacobian: bool = False, divergence_pu: float = np.inf,
-                         line_search: bool = False) -> LimitedNewton:
+                         keep_jacobian: bool = False, line_search: bool = False) -> LimitedNewton:
     """MATPOWER 8.1's runpf.m loop (docs/powerflow.md, section 5) from the start voltage `v0`.
 
     Solve; compute the generator outputs (pfsoln.m); with `enforce_q_limits`, hold every
@@ -513,7 +505,7 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
         The admittance to solve with (e.g. with a TCSC's reactance).
     v0 : ndarray
         Start voltages, voltage-controlled buses at their set-points (`initial_voltage`).
-    tol_pu, max_iter, divergence_pu, line_search : float, int, float, bool
+    tol_pu, max_iter, line_search : float, int, bool
         Per Newton run (`newton_raphson`).
     enforce_q_limits : bool
         Without it: one Newton run and the generator outputs.
@@ -547,8 +539,7 @@ def newton_with_q_limits(grid: Grid, ybus: sp.csr_matrix, v0: np.ndarray, *, tol
         # classification; the others' cost an assembly, or a factorisation when their last step
         # was long, and are dropped: which run is the last is known only after it)
         newton = newton_raphson(ybus, sbus, v0, ref, pv, pq, tol_pu=tol_pu, max_iter=max_iter,
-                                divergence_pu=divergence_pu, line_search=line_search,
-                                keep_jacobian=keep_jacobian)
+                                line_search=line_search, keep_jacobian=keep_jacobian)
         total_iterations += newton.iterations
         v = newton.v
         if not newton.converged:

@@ -181,9 +181,11 @@ def bench_scale(cases: list[str], exhaustive_up_to: int, jobs: list[int], save_d
             row["screened"][j] = {
                 "screened_s": time.perf_counter() - start, **timings,
                 "exact_nlps": sum(r.exact for r in reports), "exact_unsolved": sum(r.exact_unsolved for r in reports),
+                "predicted": sum(r.predicted for r in reports),
                 "refined": sum(r.refined for r in reports),
                 "refined_fine": sum(r.refined_fine for r in reports),
                 "worst_bound_ratio": max(r.worst_bound_ratio for r in reports),
+                "worst_first_order_ratio": max(r.worst_first_order_ratio for r in reports),
                 "fallback": any(r.fallback for r in reports)}
         best_screened = {}
         for zone in device.PAPER_ZONES:
@@ -228,10 +230,11 @@ def print_scale_row(row: dict) -> None:
                   f"{row['ratio_screened_over_exhaustive']:.3f}, same verdicts {row['same_verdicts']})"
                   if "exhaustive_s" in row else ", exhaustive not run")
     runs = "; ".join(
-        f"jobs {j}: {r['screened_s']:.1f} s (inverse {r['inverse_s']:.1f}, prediction {r['prediction_s']:.1f}, "
-        f"chord {r['refine_s']:.1f}, exact {r['exact_s']:.1f}; {r['exact_nlps']} exact NLPs, "
-        f"{r['exact_unsolved']} unsolved, {r['refined']} refined ({r['refined_fine']} to five points), "
-        f"worst bound ratio {r['worst_bound_ratio']:.3f})"
+        f"jobs {j}: {r['screened_s']:.1f} s (inverse {r['inverse_s']:.1f}, tier 0 {r['first_order_s']:.1f}, "
+        f"tier 1 {r['prediction_s']:.1f}, chord {r['refine_s']:.1f}, exact {r['exact_s']:.1f}; "
+        f"{r['exact_nlps']} exact NLPs, {r['exact_unsolved']} unsolved, {r['predicted']} given tier 1, "
+        f"{r['refined']} refined ({r['refined_fine']} to five points), "
+        f"worst bound ratio {r['worst_bound_ratio']:.3f}, tier 0 {r['worst_first_order_ratio']:.3f})"
         for j, r in row["screened"].items())
     print(f"{row['case']}: {row['buses']} buses, {row['lines']} lines, {row['pairs']} pairs; screened "
           f"{runs}{exhaustive}; {zones}", flush=True)

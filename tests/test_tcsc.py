@@ -686,6 +686,49 @@ def test_prediction_matches_exact_power_flows_where_it_converged():
     assert checked >= 55 and tight >= 30
 
 
+def test_first_order_estimate_is_first_order_accurate_and_within_its_allowance():
+    """Tier 0 (the adjoint estimate taken at the base point itself) against exact power flows on
+    case57 lines at the capacitive zone's three points: wherever the exact power flow converges
+    and the step is within FIRST_ORDER_STEP_LIMIT, the estimate exceeds the exact losses by at
+    most KAPPA_FIRST_ORDER * baseMVA * step^2 + the floor (a lower bound is all the screening
+    needs); and it is first-order accurate: for a small added reactance the error falls about
+    fourfold when the reactance is halved."""
+    from synth.grid.sensitivity import state_positions
+    from synth.tcsc import screening
+
+    grid = load_grid("case57")
+    base = pf.solve_power_flow(grid, tol_pu=1e-12)
+    sb = screening.screening_base(grid, base.v, pf.make_sbus(grid), state_positions(grid), grid.x_pu)
+    lines = np.flatnonzero(grid.branch_on & ~grid.is_transformer)
+
+    def exact_losses(k, x_added):
+        x = grid.x_pu.copy()
+        x[k] += x_added
+        flow = pf.solve_power_flow(grid, x_pu=x, tol_pu=1e-12, raise_on_failure=False,
+                                   vm0_pu=base.vm_pu, va0_rad=base.va_rad)
+        return flow.losses_mw if flow.converged else None
+
+    points = np.linspace(*CAPACITIVE.reactance_range_pu(X_L, X_C), 3)
+    first = screening.predict_first_order(sb, lines, np.repeat(points[None, :], lines.size, axis=0))
+    checked = 0
+    for i, k in enumerate(lines):
+        for j, x_added in enumerate(points):
+            exact = exact_losses(k, x_added)
+            step = first.step_pu[i, j]
+            if exact is None or step > screening.FIRST_ORDER_STEP_LIMIT:
+                continue
+            allowance = screening.KAPPA_FIRST_ORDER * grid.base_mva * step ** 2 + screening.FLOOR_MW
+            assert first.losses_mw[i, j] - exact <= allowance, (k, x_added, first.losses_mw[i, j], exact)
+            checked += 1
+    assert checked >= 150
+    # second-order error: halving a small reactance quarters it (a first-order slip would halve it)
+    small = np.array([[-1e-3, -5e-4]])
+    for k in lines[:10]:
+        estimate = screening.predict_first_order(sb, np.array([k]), small).losses_mw[0]
+        errors = [abs(estimate[j] - exact_losses(k, small[0, j])) for j in range(2)]
+        assert errors[0] > 1e-9 and 3.0 < errors[0] / errors[1] < 5.0, (k, errors)
+
+
 def test_screened_spec_goes_through_the_kind_with_its_report():
     from problems.catalog import solve
 

@@ -38,8 +38,10 @@ from synth.tcsc.multi import place_devices
 from synth.tcsc.placement import (MISMATCH_BOUND_PU, NR_MAX_ITER, NR_TOL_PU, PlacementContext, insert_fixed,
                                   place_all, predicted_loss_change_admittance_mw, predicted_loss_change_mw,
                                   ranking_agreement, solve_compensated)
+from synth.tcsc.screening import FIRST_ORDER_STEP_LIMIT as SCREENING_FIRST_ORDER_STEP_LIMIT
 from synth.tcsc.screening import FLOOR_MW as SCREENING_FLOOR_MW
 from synth.tcsc.screening import KAPPA as SCREENING_KAPPA
+from synth.tcsc.screening import KAPPA_FIRST_ORDER as SCREENING_KAPPA_FIRST_ORDER
 from synth.tcsc.screening import place_screened
 
 SOLVER_NAME = "newton-raphson+brentq"
@@ -340,6 +342,8 @@ def synthesize(spec: TcscPlacementSpec, options: SolveOptions) -> Synthesis:
                 jobs=min(max(1, options.jobs), MAX_JOBS), progress=progress)
             screening_report = {"zones": [r.to_dict() for r in reports], **timings, "keep": SCREENING_KEEP,
                                 "kappa": SCREENING_KAPPA, "floor_mw": SCREENING_FLOOR_MW,
+                                "kappa_first_order": SCREENING_KAPPA_FIRST_ORDER,
+                                "first_order_step_limit_pu": SCREENING_FIRST_ORDER_STEP_LIMIT,
                                 "exact_nlps": sum(r.exact for r in reports),
                                 "screened_out": sum(r.screened_out for r in reports)}
         else:

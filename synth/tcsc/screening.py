@@ -27,13 +27,18 @@ L_k(z*) for many (branch, X) pairs at once:
    lambda0 the base adjoint (`loss_sensitivity`), h the gradient of the branch's own loss
    change; and the residual max |F_k(z)| left, which measures how far from solved z was.
 
-`place_screened` predicts every (branch, zone) at the zone's ends and middle (steps 1, 2, 4),
-then in ascending order of the optimistic bound (`bounds_mw`: the estimated minimum minus an
-error allowance) gives the next pairs the chord steps at five points (3) and solves exact NLPs
-(`synth.tcsc.placement.place_on_branch`), until no unsolved pair's bound is below the best
-exact losses. The error model behind the bound is measured, not proven (module constants,
-docs/tcsc.md); every exact NLP re-checks it, and a pair whose exact losses lie below its bound
-sends the zone back to exhaustive NLPs.
+Tier 0 (`predict_first_order`) takes step 4's estimate at z0 itself, where F_k(z0) = E rho_k:
+O(1) per pair after the step's size max |J0^-1 E w|, which sets its second-order allowance.
+
+`place_screened` gives every (branch, zone) tier 0 at the zone's ends and middle, then in
+ascending order of the optimistic bound (`first_order_bounds_mw`, `bounds_mw`: the estimated
+minimum minus an error allowance) gives the next pairs their next tier: steps 1, 2, 4 at the
+three points (tier 1), one chord step there (3; tier 2a), two chord steps at five points (tier
+2b); and solves exact NLPs (`synth.tcsc.placement.place_on_branch`) for the pairs whose tiers
+are done, until no unsolved pair's bound is below the best exact losses. The error models
+behind the bounds are measured, not proven (module constants, docs/tcsc.md); every exact NLP
+re-checks them, and a pair whose exact losses lie below a bound sends the zone back to
+exhaustive NLPs.
 """
 from __future__ import annotations
 
@@ -133,6 +138,119 @@ class Prediction:
     residual_pu: np.ndarray
 
 
+@dataclasses.dataclass(frozen=True)
+class _Compensation:
+    """Steps 1 and 4's small algebra for every (branch, reactance) pair of a batch, flattened:
+    pair q belongs to branch owner[q]. `index` holds the state rows of [P_f, Q_f, P_t, Q_t] (0
+    where the row does not exist: `valid`); `block` is B_k, `jac` D_k, `rho` Delta_k(z0) at
+    those rows, `ds_f`, `ds_t` the complex powers the change adds at f and t at z0, `system`
+    I + D_k B_k, `w` the Woodbury step of step 1 and `u` the compensated adjoint's correction of
+    step 4; `columns_t` holds (J0^-1 E)' per branch, (m, 4, n_state)."""
+    m: int
+    p: int
+    owner: np.ndarray
+    fq: np.ndarray
+    tq: np.ndarray
+    valid: np.ndarray
+    index: np.ndarray
+    block: np.ndarray
+    change: object
+    ds_f: np.ndarray
+    ds_t: np.ndarray
+    rho: np.ndarray
+    jac: np.ndarray
+    system: np.ndarray
+    w: np.ndarray
+    u: np.ndarray
+    columns_t: np.ndarray
+
+
+def _compensation(base: ScreeningBase, ks: np.ndarray, x_added: np.ndarray) -> _Compensation:
+    """The `_Compensation` of adding x_added[i, j] in series with branch ks[i]."""
+    grid, adm, pos, inverse = base.grid, base.admittance, base.positions, base.inverse
+    m, p = x_added.shape
+    f, t = grid.from_bus[ks], grid.to_bus[ks]
+    rows = np.stack([pos.p_row[f], pos.q_row[f], pos.p_row[t], pos.q_row[t]], axis=1)   # (m, 4)
+    valid = rows >= 0
+    index = np.where(valid, rows, 0)
+    mask2 = valid[:, :, None] & valid[:, None, :]
+    block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
+    columns_t = base.inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                  # (J0^-1 E)'
+
+    # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]
+    owner = np.repeat(np.arange(m), p)
+    fq, tq = f[owner], t[owner]
+    valid_q, index_q, block_q = valid[owner], index[owner], block[owner]
+    mask_q = valid_q[:, :, None] & valid_q[:, None, :]
+    y_new = series_admittance(grid.r_pu[ks][owner], adm.x_pu[ks][owner] + x_added.reshape(-1))
+    change = pi_admittance(y_new - adm.ys_pu[ks][owner], 0.0, adm.ratio[ks][owner])
+    v0 = base.v
+    ds_f, ds_t, d_f, d_t = change_powers(change, v0[fq], v0[tq])
+    rho = np.where(valid_q, np.stack([ds_f.real, ds_f.imag, ds_t.real, ds_t.imag], axis=1), 0.0)
+    jac = np.where(mask_q, np.stack([d_f.real, d_f.imag, d_t.real, d_t.imag], axis=1), 0.0)
+    eye = np.eye(4)[None, :, :]
+    system = eye + jac @ block_q
+    w = np.linalg.solve(system, rho[:, :, None])[:, :, 0]                                    # step 1
+    # the compensated adjoint at z0: lambda_k = lambda0 + J0^-T E u
+    lam0 = base.adjoint
+    h = np.where(valid_q, (d_f + d_t).real, 0.0)
+    lam_e = np.where(valid_q, lam0[index_q], 0.0)
+    block_t = np.transpose(block_q, (0, 2, 1))
+    jac_t = np.transpose(jac, (0, 2, 1))
+    rhs = np.einsum("qab,qb->qa", jac_t, lam_e + np.einsum("qab,qb->qa", block_t, h))
+    u = h - np.linalg.solve(eye + jac_t @ block_t, rhs[:, :, None])[:, :, 0]
+    u = np.where(valid_q, u, 0.0)
+    return _Compensation(m, p, owner, fq, tq, valid_q, index_q, block_q, change, ds_f, ds_t, rho,
+                         jac, system, w, u, columns_t)
+
+
+def _along_columns(comp: _Compensation, combination: np.ndarray) -> np.ndarray:
+    """J0^-1 E c for every pair (c: (q, 4)), as (n_state, q): one batched matrix product per
+    branch, (p, 4) @ (4, n_state), then the pairs as columns."""
+    per_branch = np.matmul(combination.reshape(comp.m, comp.p, 4), comp.columns_t)          # (m, p, n)
+    return per_branch.reshape(comp.m * comp.p, -1).T
+
+
+@dataclasses.dataclass(frozen=True)
+class FirstOrderPrediction:
+    """Tier 0, per branch (rows) and added reactance (columns) of a batch: the losses estimated
+    at the base point z0 itself (MW), and the size max |J0^-1 E w| of the Newton step the
+    compensated power flow takes from there (rad or pu)."""
+    losses_mw: np.ndarray
+    step_pu: np.ndarray
+
+
+def predict_first_order(base: ScreeningBase, branches: np.ndarray,
+                        x_added_pu: np.ndarray) -> FirstOrderPrediction:
+    """Tier 0: the estimate of step 4 taken at z0 itself, where F_k(z0) = E rho_k:
+
+        L_k(z*) ~ L_k(z0) - lambda_k' E rho_k = L_k(z0) - lambda0_E' rho_k - u' B_k rho_k,
+
+    L_k(z0) the base losses plus the real power the change adds at f and t. Its error is of
+    second order in the step z1 - z0 = -J0^-1 E w still to be taken; no whole-grid evaluation:
+    the state enters only through that step's size (docs/tcsc.md, section 6b).
+
+    Parameters
+    ----------
+    base : ScreeningBase
+    branches : ndarray of int, (m,)
+        0-based in-service branch indices.
+    x_added_pu : ndarray, (m, p)
+        The series reactances to try on each, pu.
+    """
+    ks = np.asarray(branches, dtype=np.int64)
+    comp = _compensation(base, ks, np.asarray(x_added_pu, dtype=float))
+    b_rho = np.einsum("qab,qb->qa", comp.block, comp.rho)
+    lam_e = np.where(comp.valid, base.adjoint[comp.index], 0.0)
+    losses_pu = (base.losses_mw / base.grid.base_mva + (comp.ds_f + comp.ds_t).real
+                 - np.sum(lam_e * comp.rho, axis=1) - np.sum(comp.u * b_rho, axis=1))
+    estimate = losses_pu * base.grid.base_mva
+    step = np.max(np.abs(_along_columns(comp, comp.w)), axis=0)
+    bad = ~np.isfinite(estimate) | ~np.isfinite(step)
+    estimate[bad], step[bad] = -np.inf, np.inf            # no estimate: never screened out here
+    return FirstOrderPrediction(estimate.reshape(comp.m, comp.p), step.reshape(comp.m, comp.p))
+
+
 def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
             local_iterations: int = LOCAL_ITERATIONS, outer_iterations: int = 0) -> Prediction:
     """The loss estimate of the module docstring for adding x_added_pu[i, j] in series with
@@ -161,40 +279,16 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
     ks = np.asarray(branches, dtype=np.int64)
     x_added = np.asarray(x_added_pu, dtype=float)
     m, p = x_added.shape
-    f, t = grid.from_bus[ks], grid.to_bus[ks]
-    rows = np.stack([pos.p_row[f], pos.q_row[f], pos.p_row[t], pos.q_row[t]], axis=1)   # (m, 4)
-    valid = rows >= 0
-    index = np.where(valid, rows, 0)
-    mask2 = valid[:, :, None] & valid[:, None, :]
-    block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
-    columns_t = base.inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                  # (J0^-1 E)'
-    inverse_rows = inverse[index.reshape(-1), :].reshape(m, 4, pos.size)                    # E' J0^-1
-
-    # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]
-    owner = np.repeat(np.arange(m), p)
-    q_count = owner.size
-    fq, tq = f[owner], t[owner]
-    valid_q, index_q, block_q = valid[owner], index[owner], block[owner]
-    mask_q = valid_q[:, :, None] & valid_q[:, None, :]
-    y_new = series_admittance(grid.r_pu[ks][owner], adm.x_pu[ks][owner] + x_added.reshape(-1))
-    change = pi_admittance(y_new - adm.ys_pu[ks][owner], 0.0, adm.ratio[ks][owner])
+    comp = _compensation(base, ks, x_added)
+    inverse_rows = inverse[comp.index[::p].reshape(-1), :].reshape(m, 4, pos.size)         # E' J0^-1
+    q_count = comp.owner.size
+    fq, tq, valid_q, index_q, block_q = comp.fq, comp.tq, comp.valid, comp.index, comp.block
+    change, jac, system, w = comp.change, comp.jac, comp.system, comp.w
     v0 = base.v
-    ds_f, ds_t, d_f, d_t = change_powers(change, v0[fq], v0[tq])
-    rho = np.where(valid_q, np.stack([ds_f.real, ds_f.imag, ds_t.real, ds_t.imag], axis=1), 0.0)
-    jac = np.where(mask_q, np.stack([d_f.real, d_f.imag, d_t.real, d_t.imag], axis=1), 0.0)
-    eye = np.eye(4)[None, :, :]
-    system = eye + jac @ block_q
-    w = np.linalg.solve(system, rho[:, :, None])[:, :, 0]                                    # one step
     n_pvpq = pos.pvpq.size
     cols = np.arange(q_count)
     shunt = np.flatnonzero(grid.gs_pu)
     va0, vm0 = np.angle(v0), np.abs(v0)
-
-    def along_columns(combination):
-        """J0^-1 E c for every pair (c: (q, 4)), as (n_state, q): one batched matrix product
-        per branch, (p, 4) @ (4, n_state), then the pairs as columns."""
-        per_branch = np.matmul(combination.reshape(m, p, 4), columns_t)                   # (m, p, n)
-        return per_branch.reshape(q_count, pos.size).T
 
     offset = np.zeros((pos.size, q_count))          # z = z0 + offset - J0^-1 E w
     for outer in range(outer_iterations + 1):
@@ -202,7 +296,7 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
             w = _local_newton(base, fq, tq, change, index_q, valid_q, block_q, w, local_iterations,
                               offset=offset if outer else None)
         # the whole state, every pair a column
-        dz = offset - along_columns(w)
+        dz = offset - _along_columns(comp, w)
         va = np.repeat(va0[:, None], q_count, axis=1)
         vm = np.repeat(vm0[:, None], q_count, axis=1)
         va[pos.pvpq] += dz[:n_pvpq]
@@ -228,22 +322,14 @@ def predict(base: ScreeningBase, branches: np.ndarray, x_added_pu: np.ndarray,
         solved = base.factor.solve(np.where(finite, f1, 0.0))
         local = np.where(valid_q, solved[index_q, cols[:, None]], 0.0)
         corrected = np.linalg.solve(system, np.einsum("qab,qb->qa", jac, local)[:, :, None])[:, :, 0]
-        delta = solved - along_columns(corrected)
+        delta = solved - _along_columns(comp, corrected)
         offset = offset - np.where(finite, delta, 0.0)
     # series losses = net injection minus shunt conductance (the charging is lossless); s1 holds
     # the mismatch S - S_spec, so the injection is its sum plus that of S_spec
     losses_1 = (s1.real.sum(axis=0) + base.sbus.real.sum()
                 - (grid.gs_pu[shunt, None] * vm[shunt] ** 2).sum(axis=0))
 
-    # the compensated adjoint at z0: lambda_k = lambda0 + J0^-T E u
-    lam0 = base.adjoint
-    h = np.where(valid_q, (d_f + d_t).real, 0.0)
-    lam_e = np.where(valid_q, lam0[index_q], 0.0)
-    block_t = np.transpose(block_q, (0, 2, 1))
-    jac_t = np.transpose(jac, (0, 2, 1))
-    rhs = np.einsum("qab,qb->qa", jac_t, lam_e + np.einsum("qab,qb->qa", block_t, h))
-    u = h - np.linalg.solve(eye + jac_t @ block_t, rhs[:, :, None])[:, :, 0]
-    u = np.where(valid_q, u, 0.0)
+    lam0, u = base.adjoint, comp.u
     # E' J0^-1 f1 per pair: (4, n_state) @ (n_state, p) per branch
     rows_f1 = np.matmul(inverse_rows, f1.reshape(pos.size, m, p).transpose(1, 0, 2))        # (m, 4, p)
     rows_f1 = rows_f1.transpose(0, 2, 1).reshape(q_count, 4)
@@ -444,6 +530,16 @@ def fine_minimum_mw(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # exhaustive NLPs in that zone.
 KAPPA = 2.0
 FLOOR_MW = 1e-6
+# Tier 0's error model: at each point the first-order estimate exceeds the exact losses by at
+# most KAPPA_FIRST_ORDER baseMVA s^2 + FLOOR_MW, s = max |J0^-1 E w| the step still to be taken
+# (rad or pu), wherever s <= FIRST_ORDER_STEP_LIMIT; a pair with a larger step at one of its
+# points gets no tier-0 bound. Measured at the three points of every (line, zone) of the five
+# grids of docs/tcsc.md section 10 against exact power flows (36,751 points with a solution,
+# 33,514 of them within the limit): the coefficient the worst point within the limit needs is
+# 0.186 (PEGASE 1354), so 2 leaves a margin of 10.8 (tier 1's KAPPA leaves 2.2); without the
+# limit a case300 point 102 MW above its exact losses at s = 0.62 would need 2.68.
+KAPPA_FIRST_ORDER = 2.0
+FIRST_ORDER_STEP_LIMIT = 0.2
 # A pair whose tier-1 residual (the largest of its three points) is at least this goes to its
 # exact NLP without the chord steps: over every pair of the five grids of docs/tcsc.md section
 # 10, chord steps from that far gave a bound above the best losses for one pair only, so they
@@ -465,6 +561,7 @@ class ScreeningReport:
     """What the screening did in one zone, for the certificate."""
     zone: str
     pairs: int                      # candidate branches
+    predicted: int                  # pairs given tier 1 (those tier 0 did not screen out)
     refined: int                    # pairs given chord steps (tier 2a: one, at three points)
     refined_fine: int               # of those, pairs given tier 2b (two chord steps, five points)
     exact: int                      # exact NLPs solved (in order of the bound)
@@ -473,6 +570,7 @@ class ScreeningReport:
     best_losses_mw: float
     smallest_screened_bound_mw: float     # min bound over the screened-out pairs (>= best)
     worst_bound_ratio: float        # max over exact pairs of (estimate - exact) / allowance
+    worst_first_order_ratio: float  # the same for their tier-0 estimate and allowance
     fallback: bool                  # the error model failed on a pair: exhaustive in this zone
 
     def to_dict(self) -> dict:
@@ -494,6 +592,20 @@ def bounds_mw(prediction: ZonePrediction, base_mva: float, kappa: float = KAPPA,
     allowance = kappa * base_mva * prediction.residual_pu + interpolation_mw + FLOOR_MW
     bound = prediction.minimum_mw - allowance
     return np.where(np.isfinite(bound), bound, -np.inf)
+
+
+def first_order_bounds_mw(losses_mw: np.ndarray, step_pu: np.ndarray, base_mva: float,
+                          kappa: float = KAPPA_FIRST_ORDER) -> tuple[np.ndarray, np.ndarray]:
+    """Tier 0's (estimated minimum, optimistic bound) per branch, from its first-order
+    estimates at the zone's ends and middle (m, 3) and the largest step at those points (m,):
+    the minimum as in tier 1 (of the three and of the parabola through them), the allowance
+    KAPPA_FIRST_ORDER baseMVA step^2 + the interpolation term + FLOOR_MW; -inf where the step
+    exceeds FIRST_ORDER_STEP_LIMIT (the model is not trusted there)."""
+    minimum = _parabola_minimum(losses_mw)
+    interpolation = 0.5 * np.abs(losses_mw[:, 0] - 2.0 * losses_mw[:, 1] + losses_mw[:, 2])
+    bound = minimum - (kappa * base_mva * step_pu ** 2 + interpolation + FLOOR_MW)
+    trusted = np.isfinite(bound) & (step_pu <= FIRST_ORDER_STEP_LIMIT)
+    return minimum, np.where(trusted, bound, -np.inf)
 
 
 class _Workers:
@@ -525,6 +637,12 @@ class _Workers:
             return [predict(self.base, b, x, outer_iterations=o) for b, x, o in tasks]
         return list(self.pool.map(_predict_in_worker, tasks))
 
+    def predict_first_order(self, tasks: list[tuple[np.ndarray, np.ndarray]]) -> list[FirstOrderPrediction]:
+        """`predict_first_order(base, branches, x_added_pu)` for each task."""
+        if self.pool is None:
+            return [predict_first_order(self.base, b, x) for b, x in tasks]
+        return list(self.pool.map(_first_order_in_worker, tasks))
+
     def place(self, tasks: list[tuple[int, TcscZone]]) -> list:
         """`place_on_branch(context, k, zone, base_adm, base_factor)` for each task."""
         from synth.tcsc.placement import place_on_branch
@@ -552,6 +670,11 @@ def _predict_in_worker(task):
     return predict(_WORKER_STATE["base"], branches, x_added, outer_iterations=outer)
 
 
+def _first_order_in_worker(task):
+    branches, x_added = task
+    return predict_first_order(_WORKER_STATE["base"], branches, x_added)
+
+
 def _place_in_worker(task):
     from synth.tcsc.placement import place_on_branch
     k, zone = task
@@ -561,12 +684,14 @@ def _place_in_worker(task):
 
 def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
                    progress: Callable[[str, int, int], None] | None = None):
-    """The placement of every zone by screening: predictions for all candidates, exact NLPs
-    (`synth.tcsc.placement.place_on_branch`) in ascending order of the optimistic bound until
-    the bound of the next pair is not below the `keep`-th best exact losses of the zone.
+    """The placement of every zone by screening: first-order predictions (tier 0) for all
+    candidates, then in ascending order of the optimistic bound the next tiers and exact NLPs
+    (`synth.tcsc.placement.place_on_branch`) until the bound of the next pair is not below the
+    `keep`-th best exact losses of the zone.
 
-    Every pair solved exactly re-checks the bound; should an exact result lie below its own
-    bound (the error model failed), the zone falls back to exact NLPs on all its candidates.
+    Every pair solved exactly re-checks its bounds (tier 0's and its last tier's); should an
+    exact result lie below one (an error model failed), the zone falls back to exact NLPs on all
+    its candidates.
 
     Parameters
     ----------
@@ -577,20 +702,21 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     keep : int
         How many of the best pairs per zone the stop rule guarantees (1: the best).
     jobs : int
-        Processes: the prediction batches, the chord steps and the exact NLPs are spread over
+        Processes: the tier-0 batches, the later tiers and the exact NLPs are spread over
         `jobs` forked workers. With more than one, the next EXACT_ROUND * `jobs` pairs in the
         order of the bound are solved exactly at once, so a few more pairs may be solved than the
         stop rule needs; the pairs it needs, and so the optimum, are the same.
     progress : callable, optional
-        progress(stage, done, total): stage "screening" over the prediction batches of all
-        zones, then "placement" over all (branch, zone) pairs (a pair is done when solved
+        progress(stage, done, total): stage "screening" over the tier-0 batches (all zones at
+        once), then "placement" over all (branch, zone) pairs (a pair is done when solved
         exactly or screened out).
 
     Returns
     -------
     tuple
         (list of BranchPlacement solved exactly, list of ScreeningReport, timings dict with
-        inverse_s, prediction_s, refine_s, exact_s).
+        inverse_s, first_order_s (tier 0), prediction_s (tier 1), refine_s (tiers 2a, 2b),
+        exact_s).
     """
     import time
 
@@ -617,63 +743,70 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
     import time
 
     grid = context.grid
-    # tier 1: every (branch, zone) at the zone's ends and middle, in batches
-    x_points, tasks = [], []
+    # tier 0: every (branch, zone) at the zone's ends and middle, all zones in one pass per batch
+    x_points = []
     for zone in zones:
         x_lo, x_hi = zone.reactance_range_pu(context.x_l_pu, context.x_c_pu)
         x_points.append(np.linspace(x_lo, x_hi, 5))
-        for first in range(0, ks.size, PREDICTION_BATCH):
-            chunk = ks[first:first + PREDICTION_BATCH]
-            tasks.append((chunk, np.repeat(x_points[-1][None, [0, 2, 4]], chunk.size, axis=0), 0))
-    batches = -(-ks.size // PREDICTION_BATCH)
-    results_1 = []
+    three = np.concatenate([points[[0, 2, 4]] for points in x_points])
+    tasks = [(ks[first:first + PREDICTION_BATCH],
+              np.repeat(three[None, :], ks[first:first + PREDICTION_BATCH].size, axis=0))
+             for first in range(0, ks.size, PREDICTION_BATCH)]
+    results_0 = []
     # the batches go to the workers in groups so that progress moves while they run
     group = max(1, 2 * workers.jobs)
     for first in range(0, len(tasks), group):
-        results_1.extend(workers.predict(tasks[first:first + group]))
+        results_0.extend(workers.predict_first_order(tasks[first:first + group]))
         if progress is not None:
-            progress("screening", len(results_1), batches * len(zones))
-    predictions = []
-    for z in range(len(zones)):
-        mine = results_1[z * batches:(z + 1) * batches]
-        losses = np.concatenate([r.losses_mw for r in mine]) if mine else np.zeros((0, 3))
-        residual = np.concatenate([r.residual_pu for r in mine]) if mine else np.zeros((0, 3))
-        predictions.append(ZonePrediction(ks, losses, _parabola_minimum(losses), np.max(residual, axis=1)))
-    prediction_s = time.perf_counter() - start - inverse_s
-    refine_s = 0.0
+            progress("screening", len(results_0), len(tasks))
+    losses_0 = np.concatenate([r.losses_mw for r in results_0]) if results_0 else np.zeros((0, 3 * len(zones)))
+    step_0 = np.concatenate([r.step_pu for r in results_0]) if results_0 else np.zeros((0, 3 * len(zones)))
+    first_order_s = time.perf_counter() - start - inverse_s
+    prediction_s = refine_s = 0.0
 
     results, reports = [], []
     total, decided = ks.size * len(zones), 0
-    for zone, prediction, points in zip(zones, predictions, x_points):
-        losses, residual = prediction.losses_mw.copy(), prediction.residual_pu.copy()
-        fine = np.full((ks.size, 5), np.nan)                 # five points, after tier 2b
-        # 0: tier 1; 1: one chord step at three points (tier 2a); 2: two at five points (tier 2b)
+    for z, (zone, points) in enumerate(zip(zones, x_points)):
+        first_losses = losses_0[:, 3 * z:3 * z + 3]
+        first_estimate, first_bound = first_order_bounds_mw(
+            first_losses, np.max(step_0[:, 3 * z:3 * z + 3], axis=1), grid.base_mva)
+        losses = first_losses.copy()                          # the latest tier's, three points
+        residual = np.full(ks.size, np.inf)                   # tier 1 on: the largest residual
+        fine = np.full((ks.size, 5), np.nan)                  # five points, after tier 2b
+        # 0: tier 0; 1: tier 1; 2: one chord step at three points (tier 2a); 3: two at five
+        # points (tier 2b), or hopeless (too far from solved for the chord steps after tier 1:
+        # straight to the exact NLP, bound -inf)
         stage = np.zeros(ks.size, dtype=np.int64)
-        refined_count = refined_fine_count = 0
-        # too far from solved for the chord steps: straight to the exact NLP (bound -inf)
-        hopeless = ~(residual < CHORD_HOPELESS_PU)
-        stage[hopeless] = 2
+        hopeless = np.zeros(ks.size, dtype=bool)
+        predicted_count = refined_count = refined_fine_count = 0
 
         def estimate_of(rows):
-            """(estimated zone minimum, optimistic bound) of the rows."""
-            coarse = ZonePrediction(ks[rows], losses[rows], _parabola_minimum(losses[rows]), residual[rows])
-            minimum, bound = coarse.minimum_mw, bounds_mw(coarse, grid.base_mva)
-            done = (stage[rows] == 2) & ~hopeless[rows]
+            """(estimated zone minimum, optimistic bound) of the rows by their latest tier."""
+            minimum, bound = first_estimate[rows].copy(), first_bound[rows].copy()
+            later = stage[rows] >= 1
+            if np.any(later):
+                r = rows[later]
+                coarse = ZonePrediction(ks[r], losses[r], _parabola_minimum(losses[r]), residual[r])
+                minimum[later], bound[later] = coarse.minimum_mw, bounds_mw(coarse, grid.base_mva)
+            done = (stage[rows] == 3) & ~hopeless[rows]
             if np.any(done):
-                quartic, interpolation = fine_minimum_mw(fine[rows[done]])
-                finer = ZonePrediction(ks[rows[done]], losses[rows[done]], quartic, residual[rows[done]])
+                r = rows[done]
+                quartic, interpolation = fine_minimum_mw(fine[r])
+                finer = ZonePrediction(ks[r], losses[r], quartic, residual[r])
                 minimum[done] = quartic
                 bound[done] = bounds_mw(finer, grid.base_mva, interpolation_mw=interpolation)
             bound[hopeless[rows]] = -np.inf
             return minimum, np.where(np.isfinite(bound), bound, -np.inf)
 
         def bound_of(rows):
-            return estimate_of(rows)[1]
+            """The rows' bound: the larger of tier 0's and their latest tier's, each a lower
+            bound on the zone minimum where its error model holds."""
+            return np.maximum(first_bound[rows], estimate_of(rows)[1])
 
         bound = bound_of(np.arange(ks.size))
         solved = np.zeros(ks.size, dtype=bool)
         exact_losses: list[float] = []
-        solved_here, unsolved, worst, fallback = [], 0, -math.inf, False
+        solved_here, unsolved, worst, worst_first, fallback = [], 0, -math.inf, -math.inf, False
 
         def place(rows):
             """The exact placements of `rows` (tier 3), on the workers, counted and reported."""
@@ -696,45 +829,61 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             # tenfold in cost (a diverging power flow runs all its iterations), and a round waits
             # for its slowest
             head = open_rows[:workers.jobs if workers.jobs == 1 else EXACT_ROUND * workers.jobs]
-            ready = np.cumprod(stage[head] == 2).astype(bool)   # the prefix whose chord steps are done
+            ready = np.cumprod(stage[head] == 3).astype(bool)   # the prefix whose tiers are done
             if ready[0]:
                 head = head[ready]
             else:
-                # tier 2: the chord steps for the next unfinished pairs in the order of the bound,
-                # REFINE_BATCH of them per worker: a pair at tier 1 gets one chord step at three
-                # points (2a), a pair already there two at five points (2b)
+                # the next tier for the next unfinished pairs in the order of the bound,
+                # REFINE_BATCH of them per worker: tier 1 for a pair at tier 0, one chord step at
+                # three points (2a) for a pair at tier 1, two at five points (2b) for one at 2a
                 t_refine = time.perf_counter()
-                rows = open_rows[stage[open_rows] < 2][:REFINE_BATCH * workers.jobs]
-                first, second = rows[stage[rows] == 0], rows[stage[rows] == 1]
-                chunks = [(group[c:c + REFINE_BATCH], to) for group, to in ((first, 1), (second, 2))
+                rows = open_rows[stage[open_rows] < 3][:REFINE_BATCH * workers.jobs]
+                chunks = [(group[c:c + REFINE_BATCH], to)
+                          for to, group in ((to, rows[stage[rows] == to - 1]) for to in (1, 2, 3))
                           for c in range(0, group.size, REFINE_BATCH)]
                 answers = workers.predict([
-                    (ks[c], np.repeat(points[None, [0, 2, 4]], c.size, axis=0), FIRST_CHORD_ITERATIONS) if to == 1
-                    else (ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS)
+                    (ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS) if to == 3
+                    else (ks[c], np.repeat(points[None, [0, 2, 4]], c.size, axis=0),
+                          0 if to == 1 else FIRST_CHORD_ITERATIONS)
                     for c, to in chunks])
                 for (c, to), result in zip(chunks, answers):
-                    if to == 1:
-                        losses[c] = result.losses_mw
-                    else:
+                    if to == 3:
                         fine[c] = result.losses_mw
                         losses[c] = result.losses_mw[:, [0, 2, 4]]
+                    else:
+                        losses[c] = result.losses_mw
                     residual[c] = np.max(result.residual_pu, axis=1)
                     stage[c] = to
-                refined_count += first.size
-                refined_fine_count += second.size
+                    if to == 1:
+                        far = ~(residual[c] < CHORD_HOPELESS_PU)
+                        hopeless[c[far]] = True
+                        stage[c[far]] = 3
+                predicted = sum(c.size for c, to in chunks if to == 1)
+                refined = sum(c.size for c, to in chunks if to == 2)
+                predicted_count += predicted
+                refined_count += refined
+                refined_fine_count += sum(c.size for c, to in chunks if to == 3)
                 bound[rows] = bound_of(rows)
-                refine_s += time.perf_counter() - t_refine
+                elapsed = time.perf_counter() - t_refine
+                # a round's time split by its pairs' tiers (tier 1 is `prediction_s`)
+                first_time = elapsed * predicted / max(1, rows.size)
+                prediction_s += first_time
+                refine_s += elapsed - first_time
                 continue
             for i, result in zip(head, place(head)):
                 if not result.solved:
                     unsolved += 1
                     continue
                 exact_losses.append(result.losses_mw)
-                estimate = estimate_of(np.array([i]))[0][0]
-                allowance = estimate - bound[i]
+                estimate, own_bound = (value[0] for value in estimate_of(np.array([i])))
+                allowance = estimate - own_bound
                 if np.isfinite(allowance) and allowance > 0:
                     worst = max(worst, (estimate - result.losses_mw) / allowance)
-                if result.losses_mw < bound[i]:
+                first_allowance = first_estimate[i] - first_bound[i]
+                if np.isfinite(first_allowance) and first_allowance > 0:
+                    worst_first = max(worst_first, (first_estimate[i] - result.losses_mw) / first_allowance)
+                # either error model failing on a pair sends the zone back to exhaustive NLPs
+                if result.losses_mw < max(own_bound, first_bound[i]):
                     fallback = True
         if fallback:
             rest = np.flatnonzero(~solved)
@@ -745,11 +894,13 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             progress("placement", decided, total)
         best = min((r.losses_mw for r in solved_here if r.solved), default=math.nan)
         reports.append(ScreeningReport(
-            zone.name, int(ks.size), refined_count, refined_fine_count, len(solved_here), unsolved, int(rest.size),
-            float(best),
-            float(np.min(bound[rest])) if rest.size else math.inf, float(worst), fallback))
+            zone.name, int(ks.size), predicted_count, refined_count, refined_fine_count, len(solved_here),
+            unsolved, int(rest.size), float(best),
+            float(np.min(bound[rest])) if rest.size else math.inf, float(worst), float(worst_first),
+            fallback))
         results.extend(solved_here)
-    timings = {"inverse_s": inverse_s, "prediction_s": prediction_s, "refine_s": refine_s,
-               "exact_s": time.perf_counter() - start - inverse_s - prediction_s - refine_s,
+    timings = {"inverse_s": inverse_s, "first_order_s": first_order_s, "prediction_s": prediction_s,
+               "refine_s": refine_s,
+               "exact_s": time.perf_counter() - start - inverse_s - first_order_s - prediction_s - refine_s,
                "jobs": workers.jobs}
     return results, reports, timings

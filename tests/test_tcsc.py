@@ -653,6 +653,32 @@ def test_screened_placement_equals_the_exhaustive_one(case, jobs):
                 assert same[(r.branch, r.zone)].losses_mw == r.losses_mw
 
 
+def test_inverse_on_workers_into_shared_memory_equals_the_serial_one():
+    """J0^-1 and its transpose, filled by two forked workers into a shared mapping made before
+    the fork, equal the ones this process inverts alone, bit for bit."""
+    import multiprocessing
+
+    from synth.grid.sensitivity import state_positions
+    from synth.tcsc import screening
+
+    if "fork" not in multiprocessing.get_all_start_methods():
+        pytest.skip("the shared inverse needs fork")
+    grid = load_grid("case118")
+    base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
+    context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
+    positions = state_positions(grid)
+    serial = screening.screening_base(grid, base.v, pf.make_sbus(grid), positions, grid.x_pu)
+    shared = screening.screening_base(grid, base.v, pf.make_sbus(grid), positions, grid.x_pu,
+                                      inverse_out=tuple(screening._shared_arrays(positions.size, 2)))
+    workers = screening._Workers(shared, context, build_admittance(grid, grid.x_pu), 2)
+    try:
+        workers.invert()
+    finally:
+        workers.close()
+    assert np.array_equal(shared.inverse, serial.inverse)
+    assert np.array_equal(shared.inverse_t, serial.inverse.T)
+
+
 def test_prediction_matches_exact_power_flows_where_it_converged():
     """The loss estimate (one Woodbury Newton step, the branch's own balance solved, chord steps,
     the adjoint-weighted residual) against the exact power flow on case57 lines, at X_lo of the

@@ -23,7 +23,6 @@ from collections.abc import Callable
 
 import numpy as np
 from scipy.optimize import brentq
-from scipy.stats import spearmanr
 
 from synth.errors import SynthError
 from synth.grid.admittance import Admittance, branch_flows, build_admittance, with_branch_reactance
@@ -476,6 +475,7 @@ def ranking_agreement(predicted_change_mw: np.ndarray, actual_change_mw: np.ndar
     top = min(top, predicted.size)
     top_predicted = set(np.argsort(predicted, kind="stable")[:top].tolist())
     top_actual = set(np.argsort(actual, kind="stable")[:top].tolist())
+    from scipy.stats import spearmanr         # here: importing scipy.stats costs 0.7 s
     rho = float(spearmanr(predicted, actual).statistic) if predicted.size > 2 else math.nan
     return {"top": top, "top_overlap": len(top_predicted & top_actual) / top if top else math.nan,
             "spearman": rho, "branches": int(predicted.size)}

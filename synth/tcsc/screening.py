@@ -59,6 +59,8 @@ from synth.tcsc.device import TcscZone
 # this many doubles for the Newton steps).
 INVERSE_BATCH = 64
 PREDICTION_BATCH = 128
+# Branches whose tier-0 steps are formed at a time (`predict_first_order`).
+STEP_CHUNK = 8
 # Newton steps on the balance equations of the branch's two buses (`_local_newton`).
 LOCAL_ITERATIONS = 8
 
@@ -81,7 +83,7 @@ class ScreeningBase:
     inverse_t: np.ndarray = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self):
-        if self.inverse_t is None:       # made once here, never per prediction batch
+        if self.inverse_t is None and self.inverse is not None:   # once here, not per batch
             object.__setattr__(self, "inverse_t", np.ascontiguousarray(self.inverse.T))
 
 
@@ -97,16 +99,28 @@ def jacobian_inverse(factor, size: int, batch: int = INVERSE_BATCH) -> np.ndarra
         Columns per solve.
     """
     inverse = np.empty((size, size))
-    for start in range(0, size, batch):
-        stop = min(size, start + batch)
-        block = np.zeros((size, stop - start))
-        block[np.arange(start, stop), np.arange(stop - start)] = 1.0
-        inverse[:, start:stop] = factor.solve(block)
+    invert_columns(factor, inverse, None, 0, size, batch)
     return inverse
 
 
+def invert_columns(factor, inverse: np.ndarray, inverse_t: np.ndarray | None, start: int, stop: int,
+                   batch: int = INVERSE_BATCH) -> None:
+    """Columns start:stop of J^-1 into `inverse` (and, transposed, rows start:stop of
+    `inverse_t`), by solves with the factorised J on identity blocks."""
+    size = inverse.shape[0]
+    for first in range(start, stop, batch):
+        last = min(stop, first + batch)
+        block = np.zeros((size, last - first))
+        block[np.arange(first, last), np.arange(last - first)] = 1.0
+        solved = factor.solve(block)
+        inverse[:, first:last] = solved
+        if inverse_t is not None:
+            inverse_t[first:last, :] = solved.T
+
+
 def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: StatePositions,
-                   x_pu: np.ndarray) -> ScreeningBase:
+                   x_pu: np.ndarray, *, inverse_out: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> ScreeningBase:
     """Factorise J0 at the base solution `v` (classification `positions`), invert it, and take
     the base adjoint of the losses.
 
@@ -121,13 +135,19 @@ def screening_base(grid: Grid, v: np.ndarray, sbus: np.ndarray, positions: State
         The Newton layout of the classification `v` was solved with.
     x_pu : ndarray
         Branch reactances of the base (placed devices included).
+    inverse_out : (ndarray, ndarray), optional
+        Arrays (n_state x n_state) to hold J0^-1 and its transpose, left unfilled: the caller
+        fills them (`invert_columns`; `place_screened` does so on its workers).
     """
     admittance = build_admittance(grid, x_pu)
     factor = factorise_jacobian(admittance.ybus, v, positions.pvpq, positions.pq)
     sensitivity = loss_sensitivity(grid, admittance, v, factor, positions=positions)
-    inverse = jacobian_inverse(factor, positions.size)
+    if inverse_out is None:
+        inverse, inverse_t = jacobian_inverse(factor, positions.size), None
+    else:
+        inverse, inverse_t = inverse_out
     return ScreeningBase(grid, admittance, np.asarray(v), sbus, positions, inverse,
-                         sensitivity.adjoint, sensitivity.losses_mw, factor)
+                         sensitivity.adjoint, sensitivity.losses_mw, factor, inverse_t)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,8 +185,10 @@ class _Compensation:
     columns_t: np.ndarray
 
 
-def _compensation(base: ScreeningBase, ks: np.ndarray, x_added: np.ndarray) -> _Compensation:
-    """The `_Compensation` of adding x_added[i, j] in series with branch ks[i]."""
+def _compensation(base: ScreeningBase, ks: np.ndarray, x_added: np.ndarray,
+                  with_columns: bool = True) -> _Compensation:
+    """The `_Compensation` of adding x_added[i, j] in series with branch ks[i]; without
+    `with_columns`, `columns_t` is None (not gathered)."""
     grid, adm, pos, inverse = base.grid, base.admittance, base.positions, base.inverse
     m, p = x_added.shape
     f, t = grid.from_bus[ks], grid.to_bus[ks]
@@ -175,7 +197,7 @@ def _compensation(base: ScreeningBase, ks: np.ndarray, x_added: np.ndarray) -> _
     index = np.where(valid, rows, 0)
     mask2 = valid[:, :, None] & valid[:, None, :]
     block = np.where(mask2, inverse[index[:, :, None], index[:, None, :]], 0.0)            # B_k (m, 4, 4)
-    columns_t = base.inverse_t[index.reshape(-1)].reshape(m, 4, pos.size)                  # (J0^-1 E)'
+    columns_t = base.inverse_t[index.reshape(-1)].reshape(m, 4, pos.size) if with_columns else None
 
     # every (branch, reactance) pair, flattened: pair q belongs to branch owner[q]
     owner = np.repeat(np.arange(m), p)
@@ -239,13 +261,21 @@ def predict_first_order(base: ScreeningBase, branches: np.ndarray,
         The series reactances to try on each, pu.
     """
     ks = np.asarray(branches, dtype=np.int64)
-    comp = _compensation(base, ks, np.asarray(x_added_pu, dtype=float))
+    comp = _compensation(base, ks, np.asarray(x_added_pu, dtype=float), with_columns=False)
     b_rho = np.einsum("qab,qb->qa", comp.block, comp.rho)
     lam_e = np.where(comp.valid, base.adjoint[comp.index], 0.0)
     losses_pu = (base.losses_mw / base.grid.base_mva + (comp.ds_f + comp.ds_t).real
                  - np.sum(lam_e * comp.rho, axis=1) - np.sum(comp.u * b_rho, axis=1))
     estimate = losses_pu * base.grid.base_mva
-    step = np.max(np.abs(_along_columns(comp, comp.w)), axis=0)
+    # max |J0^-1 E w| per pair, a few branches at a time: their columns and steps then stay in
+    # cache (PEGASE 2869, 128 branches x 6 points: 11 ms against 37 ms in one product)
+    index = comp.index[::comp.p]
+    w = comp.w.reshape(comp.m, comp.p, 4)
+    step = np.empty((comp.m, comp.p))
+    for first in range(0, comp.m, STEP_CHUNK):
+        columns_t = base.inverse_t[index[first:first + STEP_CHUNK].reshape(-1)].reshape(-1, 4, base.positions.size)
+        step[first:first + STEP_CHUNK] = np.max(np.abs(np.matmul(w[first:first + STEP_CHUNK], columns_t)), axis=2)
+    step = step.reshape(-1)
     bad = ~np.isfinite(estimate) | ~np.isfinite(step)
     estimate[bad], step[bad] = -np.inf, np.inf            # no estimate: never screened out here
     return FirstOrderPrediction(estimate.reshape(comp.m, comp.p), step.reshape(comp.m, comp.p))
@@ -637,6 +667,14 @@ class _Workers:
             return [predict(self.base, b, x, outer_iterations=o) for b, x, o in tasks]
         return list(self.pool.map(_predict_in_worker, tasks))
 
+    def invert(self) -> None:
+        """Fill the base's J0^-1 and its transpose, a share of the columns per worker: the
+        arrays are a shared mapping made before the fork (`_shared_arrays`), so what a worker
+        writes the parent and the other workers see."""
+        size = self.base.inverse.shape[0]
+        cuts = np.linspace(0, size, 4 * self.jobs + 1).astype(int)
+        list(self.pool.map(_invert_in_worker, list(zip(cuts[:-1], cuts[1:]))))
+
     def predict_first_order(self, tasks: list[tuple[np.ndarray, np.ndarray]]) -> list[FirstOrderPrediction]:
         """`predict_first_order(base, branches, x_added_pu)` for each task."""
         if self.pool is None:
@@ -668,6 +706,21 @@ def _adopt_worker_state(base, context, base_adm, base_factor) -> None:
 def _predict_in_worker(task):
     branches, x_added, outer = task
     return predict(_WORKER_STATE["base"], branches, x_added, outer_iterations=outer)
+
+
+def _invert_in_worker(columns):
+    base = _WORKER_STATE["base"]
+    invert_columns(base.factor, base.inverse, base.inverse_t, int(columns[0]), int(columns[1]))
+
+
+def _shared_arrays(size: int, count: int) -> list[np.ndarray]:
+    """`count` (size, size) float arrays on one anonymous shared mapping, which forked
+    processes share (writes included) instead of copying."""
+    import mmap
+    nbytes = size * size * 8
+    mapping = mmap.mmap(-1, max(1, nbytes * count))      # MAP_SHARED, anonymous
+    return [np.frombuffer(mapping, dtype=np.float64, count=size * size, offset=i * nbytes).reshape(size, size)
+            for i in range(count)]
 
 
 def _first_order_in_worker(task):
@@ -728,10 +781,16 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     base_adm = build_admittance(grid, context.x_base_pu)
     flow = solve_compensated(context, base_adm, context.v_base, keep_jacobian=False)
     positions = flow.positions if flow.positions is not None else state_positions(grid)
-    base = screening_base(grid, flow.v, flow.sbus, positions, context.x_base_pu)
-    inverse_s = time.perf_counter() - start
+    import multiprocessing
+    # with workers, J0^-1 is inverted on them, into memory they share with this process
+    shared = jobs > 1 and "fork" in multiprocessing.get_all_start_methods()
+    base = screening_base(grid, flow.v, flow.sbus, positions, context.x_base_pu,
+                          inverse_out=tuple(_shared_arrays(positions.size, 2)) if shared else None)
     workers = _Workers(base, context, base_adm, jobs)
     try:
+        if shared:
+            workers.invert()
+        inverse_s = time.perf_counter() - start
         return _screen(context, base, workers, ks, zones, keep, progress, start, inverse_s)
     finally:
         workers.close()

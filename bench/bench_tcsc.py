@@ -231,7 +231,8 @@ def print_scale_row(row: dict) -> None:
                   if "exhaustive_s" in row else ", exhaustive not run")
     runs = "; ".join(
         f"jobs {j}: {r['screened_s']:.1f} s (inverse {r['inverse_s']:.1f}, tier 0 {r['first_order_s']:.1f}, "
-        f"tier 1 {r['prediction_s']:.1f}, chord {r['refine_s']:.1f}, exact {r['exact_s']:.1f}; "
+        f"the rest {r['tiers_s']:.1f}: task time tier 1 {r['prediction_s']:.1f}, chord {r['refine_s']:.1f}, "
+        f"exact {r['exact_s']:.1f}; "
         f"{r['exact_nlps']} exact NLPs, {r['exact_unsolved']} unsolved, {r['predicted']} given tier 1, "
         f"{r['refined']} refined ({r['refined_fine']} to five points), "
         f"worst bound ratio {r['worst_bound_ratio']:.3f}, tier 0 {r['worst_first_order_ratio']:.3f})"

@@ -42,6 +42,7 @@ exhaustive NLPs.
 """
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import math
 from collections.abc import Callable
@@ -83,7 +84,7 @@ class ScreeningBase:
     inverse_t: np.ndarray = dataclasses.field(default=None, repr=False)
 
     def __post_init__(self):
-        if self.inverse_t is None and self.inverse is not None:   # once here, not per batch
+        if self.inverse_t is None:       # made once here, never per prediction batch
             object.__setattr__(self, "inverse_t", np.ascontiguousarray(self.inverse.T))
 
 
@@ -582,8 +583,6 @@ CHORD_HOPELESS_PU = 10.0
 FIRST_CHORD_ITERATIONS = 1
 OUTER_ITERATIONS = 2
 REFINE_BATCH = 32
-# exact NLPs per worker and round when the placement runs on several workers
-EXACT_ROUND = 4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -651,7 +650,6 @@ class _Workers:
         self.jobs = max(1, int(jobs))
         self.pool = None
         if self.jobs > 1:
-            import concurrent.futures
             import multiprocessing
             methods = multiprocessing.get_all_start_methods()
             if "fork" in methods:
@@ -660,12 +658,6 @@ class _Workers:
                     initializer=_adopt_worker_state, initargs=(base, context, base_adm, self.base_factor))
             else:                        # no fork: the work stays in this process
                 self.jobs = 1
-
-    def predict(self, tasks: list[tuple[np.ndarray, np.ndarray, int]]) -> list[Prediction]:
-        """`predict(base, branches, x_added_pu, outer_iterations=outer)` for each task."""
-        if self.pool is None:
-            return [predict(self.base, b, x, outer_iterations=o) for b, x, o in tasks]
-        return list(self.pool.map(_predict_in_worker, tasks))
 
     def invert(self) -> None:
         """Fill the base's J0^-1 and its transpose, a share of the columns per worker: the
@@ -689,6 +681,16 @@ class _Workers:
                     for k, zone in tasks]
         return list(self.pool.map(_place_in_worker, tasks))
 
+    def submit(self, kind: str, task):
+        """One task as a future: "predict" (branches, x_added_pu, outer_iterations) or "place"
+        (branch, zone), on a worker, or run here at once without workers. Its result is
+        (result, seconds the task took where it ran)."""
+        if self.pool is not None:
+            return self.pool.submit(_timed_in_worker, kind, task)
+        future = concurrent.futures.Future()
+        future.set_result(_timed(kind, task, self.base, self.context, self.base_adm, self.base_factor))
+        return future
+
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(cancel_futures=True)
@@ -703,9 +705,23 @@ def _adopt_worker_state(base, context, base_adm, base_factor) -> None:
     _WORKER_STATE.update(base=base, context=context, base_adm=base_adm, base_factor=base_factor)
 
 
-def _predict_in_worker(task):
-    branches, x_added, outer = task
-    return predict(_WORKER_STATE["base"], branches, x_added, outer_iterations=outer)
+def _timed(kind: str, task, base, context, base_adm, base_factor):
+    import time
+
+    from synth.tcsc.placement import place_on_branch
+    start = time.perf_counter()
+    if kind == "predict":
+        branches, x_added, outer = task
+        result = predict(base, branches, x_added, outer_iterations=outer)
+    else:
+        k, zone = task
+        result = place_on_branch(context, int(k), zone, base_adm, base_factor)
+    return result, time.perf_counter() - start
+
+
+def _timed_in_worker(kind: str, task):
+    state = _WORKER_STATE
+    return _timed(kind, task, state["base"], state["context"], state["base_adm"], state["base_factor"])
 
 
 def _invert_in_worker(columns):
@@ -755,10 +771,11 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     keep : int
         How many of the best pairs per zone the stop rule guarantees (1: the best).
     jobs : int
-        Processes: the tier-0 batches, the later tiers and the exact NLPs are spread over
-        `jobs` forked workers. With more than one, the next EXACT_ROUND * `jobs` pairs in the
-        order of the bound are solved exactly at once, so a few more pairs may be solved than the
-        stop rule needs; the pairs it needs, and so the optimum, are the same.
+        Processes: J0^-1, the tier-0 batches, the later tiers and the exact NLPs are spread
+        over `jobs` forked workers, the stop rule's tasks asynchronously (one more in flight
+        than there are workers), so a few more pairs may be worked on than the serial rule
+        needs, and which ones may vary between runs; the pairs it needs, and so the optimum,
+        are the same.
     progress : callable, optional
         progress(stage, done, total): stage "screening" over the tier-0 batches (all zones at
         once), then "placement" over all (branch, zone) pairs (a pair is done when solved
@@ -768,8 +785,9 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     -------
     tuple
         (list of BranchPlacement solved exactly, list of ScreeningReport, timings dict with
-        inverse_s, first_order_s (tier 0), prediction_s (tier 1), refine_s (tiers 2a, 2b),
-        exact_s).
+        the wall times inverse_s, first_order_s (tier 0) and tiers_s (the rest), and the time
+        the tasks of the rest took, summed over the workers: prediction_s (tier 1), refine_s
+        (tiers 2a, 2b), exact_s).
     """
     import time
 
@@ -821,7 +839,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
     losses_0 = np.concatenate([r.losses_mw for r in results_0]) if results_0 else np.zeros((0, 3 * len(zones)))
     step_0 = np.concatenate([r.step_pu for r in results_0]) if results_0 else np.zeros((0, 3 * len(zones)))
     first_order_s = time.perf_counter() - start - inverse_s
-    prediction_s = refine_s = 0.0
+    prediction_s = refine_s = exact_s = 0.0     # summed over the tasks, wherever they ran
 
     results, reports = [], []
     total, decided = ks.size * len(zones), 0
@@ -868,7 +886,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
         solved_here, unsolved, worst, worst_first, fallback = [], 0, -math.inf, -math.inf, False
 
         def place(rows):
-            """The exact placements of `rows` (tier 3), on the workers, counted and reported."""
+            """The exact placements of `rows` (tier 3) on the workers, at once: the fallback."""
             nonlocal decided
             placed = workers.place([(int(ks[i]), zone) for i in rows])
             for i, result in zip(rows, placed):
@@ -878,72 +896,100 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             if progress is not None:
                 progress("placement", decided, total)
             return placed
-        while not fallback:
+
+        def next_task():
+            """The stop rule's next piece of work, among the pairs not already being worked on:
+            nothing when no such pair has a bound below the `keep`-th best exact losses; the exact
+            NLP of the pair with the lowest bound when its tiers are done; otherwise the next
+            tier for the pairs at that pair's tier among the next REFINE_BATCH unfinished ones in
+            the order of the bound (tier 1 for a pair at tier 0, one chord step at three points
+            (2a) for a pair at tier 1, two at five points (2b) for one at 2a)."""
             threshold = sorted(exact_losses)[keep - 1] if len(exact_losses) >= keep else math.inf
-            open_rows = np.flatnonzero(~solved & (bound < threshold))
+            open_rows = np.flatnonzero(~solved & ~busy & (bound < threshold))
             if open_rows.size == 0:
-                break
+                return None
             open_rows = open_rows[np.argsort(bound[open_rows], kind="stable")]
-            # with several workers, EXACT_ROUND pairs each per round: the exact NLPs differ
-            # tenfold in cost (a diverging power flow runs all its iterations), and a round waits
-            # for its slowest
-            head = open_rows[:workers.jobs if workers.jobs == 1 else EXACT_ROUND * workers.jobs]
-            ready = np.cumprod(stage[head] == 3).astype(bool)   # the prefix whose tiers are done
-            if ready[0]:
-                head = head[ready]
+            first = open_rows[0]
+            if stage[first] == 3:
+                return "place", open_rows[:1], 3, (int(ks[first]), zone)
+            window = open_rows[stage[open_rows] < 3][:REFINE_BATCH]
+            rows = window[stage[window] == stage[first]]
+            to = int(stage[first]) + 1
+            x_added = (np.repeat(points[None, :], rows.size, axis=0) if to == 3
+                       else np.repeat(points[None, [0, 2, 4]], rows.size, axis=0))
+            outer = {1: 0, 2: FIRST_CHORD_ITERATIONS, 3: OUTER_ITERATIONS}[to]
+            return "predict", rows, to, (ks[rows], x_added, outer)
+
+        def take_prediction(rows, to, result):
+            nonlocal predicted_count, refined_count, refined_fine_count
+            if to == 3:
+                fine[rows] = result.losses_mw
+                losses[rows] = result.losses_mw[:, [0, 2, 4]]
             else:
-                # the next tier for the next unfinished pairs in the order of the bound,
-                # REFINE_BATCH of them per worker: tier 1 for a pair at tier 0, one chord step at
-                # three points (2a) for a pair at tier 1, two at five points (2b) for one at 2a
-                t_refine = time.perf_counter()
-                rows = open_rows[stage[open_rows] < 3][:REFINE_BATCH * workers.jobs]
-                chunks = [(group[c:c + REFINE_BATCH], to)
-                          for to, group in ((to, rows[stage[rows] == to - 1]) for to in (1, 2, 3))
-                          for c in range(0, group.size, REFINE_BATCH)]
-                answers = workers.predict([
-                    (ks[c], np.repeat(points[None, :], c.size, axis=0), OUTER_ITERATIONS) if to == 3
-                    else (ks[c], np.repeat(points[None, [0, 2, 4]], c.size, axis=0),
-                          0 if to == 1 else FIRST_CHORD_ITERATIONS)
-                    for c, to in chunks])
-                for (c, to), result in zip(chunks, answers):
-                    if to == 3:
-                        fine[c] = result.losses_mw
-                        losses[c] = result.losses_mw[:, [0, 2, 4]]
-                    else:
-                        losses[c] = result.losses_mw
-                    residual[c] = np.max(result.residual_pu, axis=1)
-                    stage[c] = to
+                losses[rows] = result.losses_mw
+            residual[rows] = np.max(result.residual_pu, axis=1)
+            stage[rows] = to
+            if to == 1:
+                far = ~(residual[rows] < CHORD_HOPELESS_PU)
+                hopeless[rows[far]] = True
+                stage[rows[far]] = 3
+            predicted_count += rows.size if to == 1 else 0
+            refined_count += rows.size if to == 2 else 0
+            refined_fine_count += rows.size if to == 3 else 0
+            bound[rows] = bound_of(rows)
+
+        def take_placement(i, result):
+            nonlocal decided, unsolved, worst, worst_first, fallback
+            solved[i] = True
+            solved_here.append(result)
+            decided += 1
+            if progress is not None:
+                progress("placement", decided, total)
+            if not result.solved:
+                unsolved += 1
+                return
+            exact_losses.append(result.losses_mw)
+            estimate, own_bound = (value[0] for value in estimate_of(np.array([i])))
+            allowance = estimate - own_bound
+            if np.isfinite(allowance) and allowance > 0:
+                worst = max(worst, (estimate - result.losses_mw) / allowance)
+            first_allowance = first_estimate[i] - first_bound[i]
+            if np.isfinite(first_allowance) and first_allowance > 0:
+                worst_first = max(worst_first, (first_estimate[i] - result.losses_mw) / first_allowance)
+            # either error model failing on a pair sends the zone back to exhaustive NLPs
+            if result.losses_mw < max(own_bound, first_bound[i]):
+                fallback = True
+
+        # Asynchronous: with workers, one task more in flight than there are workers, so that
+        # none waits while this process picks the next; each result updates the bounds (or the
+        # best losses) before the next task is chosen. Pairs in flight are not chosen again.
+        busy = np.zeros(ks.size, dtype=bool)
+        slots = workers.jobs + 1 if workers.pool is not None else 1
+        pending = {}
+        while True:
+            while len(pending) < slots and not fallback:
+                task = next_task()
+                if task is None:
+                    break
+                kind, rows, to, payload = task
+                busy[rows] = True
+                pending[workers.submit(kind, payload)] = (kind, rows, to)
+            if not pending:
+                break
+            finished, _ = concurrent.futures.wait(pending, return_when=concurrent.futures.FIRST_COMPLETED)
+            for future in finished:
+                kind, rows, to = pending.pop(future)
+                busy[rows] = False
+                result, seconds = future.result()
+                if kind == "place":
+                    exact_s += seconds
+                    take_placement(rows[0], result)
+                else:
                     if to == 1:
-                        far = ~(residual[c] < CHORD_HOPELESS_PU)
-                        hopeless[c[far]] = True
-                        stage[c[far]] = 3
-                predicted = sum(c.size for c, to in chunks if to == 1)
-                refined = sum(c.size for c, to in chunks if to == 2)
-                predicted_count += predicted
-                refined_count += refined
-                refined_fine_count += sum(c.size for c, to in chunks if to == 3)
-                bound[rows] = bound_of(rows)
-                elapsed = time.perf_counter() - t_refine
-                # a round's time split by its pairs' tiers (tier 1 is `prediction_s`)
-                first_time = elapsed * predicted / max(1, rows.size)
-                prediction_s += first_time
-                refine_s += elapsed - first_time
-                continue
-            for i, result in zip(head, place(head)):
-                if not result.solved:
-                    unsolved += 1
-                    continue
-                exact_losses.append(result.losses_mw)
-                estimate, own_bound = (value[0] for value in estimate_of(np.array([i])))
-                allowance = estimate - own_bound
-                if np.isfinite(allowance) and allowance > 0:
-                    worst = max(worst, (estimate - result.losses_mw) / allowance)
-                first_allowance = first_estimate[i] - first_bound[i]
-                if np.isfinite(first_allowance) and first_allowance > 0:
-                    worst_first = max(worst_first, (first_estimate[i] - result.losses_mw) / first_allowance)
-                # either error model failing on a pair sends the zone back to exhaustive NLPs
-                if result.losses_mw < max(own_bound, first_bound[i]):
-                    fallback = True
+                        prediction_s += seconds
+                    else:
+                        refine_s += seconds
+                    take_prediction(rows, to, result)
         if fallback:
             rest = np.flatnonzero(~solved)
             unsolved += sum(not r.solved for r in place(rest))
@@ -958,8 +1004,8 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             float(np.min(bound[rest])) if rest.size else math.inf, float(worst), float(worst_first),
             fallback))
         results.extend(solved_here)
-    timings = {"inverse_s": inverse_s, "first_order_s": first_order_s, "prediction_s": prediction_s,
-               "refine_s": refine_s,
-               "exact_s": time.perf_counter() - start - inverse_s - first_order_s - prediction_s - refine_s,
+    timings = {"inverse_s": inverse_s, "first_order_s": first_order_s,
+               "tiers_s": time.perf_counter() - start - inverse_s - first_order_s,
+               "prediction_s": prediction_s, "refine_s": refine_s, "exact_s": exact_s,
                "jobs": workers.jobs}
     return results, reports, timings

@@ -582,6 +582,7 @@ CHORD_HOPELESS_PU = 10.0
 # is given below the best, at about 45 % of the second stage's cost per pair.
 FIRST_CHORD_ITERATIONS = 1
 OUTER_ITERATIONS = 2
+# Pairs of one tier given their next tier in one task of the stop rule.
 REFINE_BATCH = 32
 
 
@@ -641,7 +642,8 @@ class _Workers:
     """Where the screening's independent pieces of work run: in this process (`jobs` = 1), or
     in `jobs` forked worker processes that inherit the screening base (J0^-1, hundreds of MB on
     a large grid) and the placement context from the parent's memory instead of receiving them
-    pickled. Each call returns its results in the order of its tasks."""
+    pickled. `invert`, `predict_first_order` and `place` return their results in the order of
+    their tasks; `submit` returns one task's future, for the asynchronous stop rule."""
 
     def __init__(self, base: ScreeningBase, context, base_adm: Admittance, jobs: int):
         from synth.tcsc.placement import base_jacobian

@@ -876,3 +876,16 @@ def test_digest_covers_the_grid_content_and_remote_paths_are_refused(tmp_path):
     assert info.value.field == "case"
     _, shipped = resolve("lakdja-ieee57-tcsc")
     assert normalise(shipped, allow_local_files=False).spec_dict["case"] == "case57"
+
+
+def test_spearman_rank_correlation_equals_scipy_with_and_without_ties():
+    """The placement's rank correlation against scipy.stats.spearmanr (the reference), on random
+    data, data with ties and a monotone pair; nan for a constant input."""
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(7)
+    for a, b in [(rng.normal(size=50), rng.normal(size=50)),
+                 (rng.integers(0, 5, size=40).astype(float), rng.integers(0, 3, size=40).astype(float)),
+                 (np.arange(10.0), np.arange(10.0) ** 3)]:
+        assert placement.spearman_rank_correlation(a, b) == pytest.approx(spearmanr(a, b).statistic, abs=1e-12)
+    assert math.isnan(placement.spearman_rank_correlation(np.ones(5), np.arange(5.0)))

@@ -453,6 +453,25 @@ def predicted_loss_change_admittance_mw(grid: Grid, admittance: Admittance, sens
     return np.minimum(ends[0], ends[1])
 
 
+def average_ranks(values: np.ndarray) -> np.ndarray:
+    """Ranks 1..n of `values`, ties given the mean of the ranks they span."""
+    values = np.asarray(values, dtype=float)
+    ranks = np.empty(values.size)
+    ranks[np.argsort(values, kind="stable")] = np.arange(1, values.size + 1)
+    _, tie, count = np.unique(values, return_inverse=True, return_counts=True)
+    return (np.bincount(tie, weights=ranks) / count)[tie]
+
+
+def spearman_rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rho: Pearson's correlation of the average ranks (scipy.stats.spearmanr's
+    statistic; written here because importing scipy.stats costs 0.7 s of every TCSC solve).
+    nan when either input is constant."""
+    ranks_a, ranks_b = average_ranks(a), average_ranks(b)
+    if np.ptp(ranks_a) == 0 or np.ptp(ranks_b) == 0:
+        return math.nan
+    return float(np.corrcoef(ranks_a, ranks_b)[0, 1])
+
+
 def ranking_agreement(predicted_change_mw: np.ndarray, actual_change_mw: np.ndarray,
                       top: int = 10) -> dict:
     """How well the predicted loss changes rank the branches like the exhaustive NLPs.
@@ -475,7 +494,6 @@ def ranking_agreement(predicted_change_mw: np.ndarray, actual_change_mw: np.ndar
     top = min(top, predicted.size)
     top_predicted = set(np.argsort(predicted, kind="stable")[:top].tolist())
     top_actual = set(np.argsort(actual, kind="stable")[:top].tolist())
-    from scipy.stats import spearmanr         # here: importing scipy.stats costs 0.7 s
-    rho = float(spearmanr(predicted, actual).statistic) if predicted.size > 2 else math.nan
+    rho = spearman_rank_correlation(predicted, actual) if predicted.size > 2 else math.nan
     return {"top": top, "top_overlap": len(top_predicted & top_actual) / top if top else math.nan,
             "spearman": rho, "branches": int(predicted.size)}

@@ -251,15 +251,8 @@ def predict_first_order(base: ScreeningBase, branches: np.ndarray,
 
     L_k(z0) the base losses plus the real power the change adds at f and t. Its error is of
     second order in the step z1 - z0 = -J0^-1 E w still to be taken; no whole-grid evaluation:
-    the state enters only through that step's size (docs/tcsc.md, section 6b).
-
-    Parameters
-    ----------
-    base : ScreeningBase
-    branches : ndarray of int, (m,)
-        0-based in-service branch indices.
-    x_added_pu : ndarray, (m, p)
-        The series reactances to try on each, pu.
+    the state enters only through that step's size (docs/tcsc.md, section 6b). The parameters
+    are `predict`'s first three; both arrays of the result have the shape of `x_added_pu`.
     """
     ks = np.asarray(branches, dtype=np.int64)
     comp = _compensation(base, ks, np.asarray(x_added_pu, dtype=float), with_columns=False)

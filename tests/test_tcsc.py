@@ -889,3 +889,34 @@ def test_spearman_rank_correlation_equals_scipy_with_and_without_ties():
                  (np.arange(10.0), np.arange(10.0) ** 3)]:
         assert placement.spearman_rank_correlation(a, b) == pytest.approx(spearmanr(a, b).statistic, abs=1e-12)
     assert math.isnan(placement.spearman_rank_correlation(np.ones(5), np.arange(5.0)))
+
+
+def test_a_violated_bound_sends_the_zone_back_to_exhaustive_nlps(monkeypatch):
+    """The exact losses on line 22-23 (case57's best in both zones) made 1 MW lower than the
+    truth, below both its bounds: when the stop rule solves it, the zone falls back to exact
+    NLPs on all its pairs, reports it, and finds the exhaustive run's optimum (both runs see the
+    same altered result); with one worker and with two (the workers inherit it at the fork)."""
+    import dataclasses
+
+    from synth.tcsc import screening
+
+    grid = load_grid("case57")
+    base = pf.solve_power_flow(grid, tol_pu=placement.NR_TOL_PU)
+    context = placement.PlacementContext(grid, base.v, pf.make_sbus(grid), grid.x_pu.copy(), X_L, X_C)
+    lines = [int(k) for k in np.flatnonzero(grid.branch_on & ~grid.is_transformer)]
+    line = next(k for k in lines if (grid.bus_ids[grid.from_bus[k]], grid.bus_ids[grid.to_bus[k]]) == (22, 23))
+    honest = placement.place_on_branch
+
+    def altered(context, k, *args, **kwargs):
+        result = honest(context, k, *args, **kwargs)
+        return dataclasses.replace(result, losses_mw=result.losses_mw - 1.0) if k == line else result
+
+    monkeypatch.setattr(placement, "place_on_branch", altered)
+    exhaustive = placement.place_all(context, [(k, z) for z in device.PAPER_ZONES for k in lines])
+    for jobs in (1, 2):
+        screened, reports, _ = screening.place_screened(context, lines, device.PAPER_ZONES, jobs=jobs)
+        for zone, report in zip(device.PAPER_ZONES, reports):
+            assert report.fallback and report.exact == len(lines) and report.screened_out == 0
+            best = min((r for r in exhaustive if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+            found = min((r for r in screened if r.zone == zone.name and r.solved), key=lambda r: r.losses_mw)
+            assert found.branch == best.branch == line and found.losses_mw == best.losses_mw

@@ -45,6 +45,9 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import math
+import mmap
+import multiprocessing
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -54,7 +57,6 @@ from synth.grid.branch import change_powers, pi_admittance, series_admittance
 from synth.grid.jacobian import factorise_jacobian
 from synth.grid.network import Grid
 from synth.grid.sensitivity import StatePositions, loss_sensitivity, state_positions
-from synth.tcsc.device import TcscZone
 
 # Columns of J0^-1 solved per batch, and branches predicted per batch (memory: n_state x 4 x
 # this many doubles for the Newton steps).
@@ -165,8 +167,9 @@ class _Compensation:
     pair q belongs to branch owner[q]. `index` holds the state rows of [P_f, Q_f, P_t, Q_t] (0
     where the row does not exist: `valid`); `block` is B_k, `jac` D_k, `rho` Delta_k(z0) at
     those rows, `ds_f`, `ds_t` the complex powers the change adds at f and t at z0, `system`
-    I + D_k B_k, `w` the Woodbury step of step 1 and `u` the compensated adjoint's correction of
-    step 4; `columns_t` holds (J0^-1 E)' per branch, (m, 4, n_state)."""
+    I + D_k B_k, `w` the Woodbury step of step 1, `adjoint_e` lambda0 at the rows and `u` the
+    compensated adjoint's correction of step 4; `columns_t` holds (J0^-1 E)' per branch,
+    (m, 4, n_state)."""
     m: int
     p: int
     owner: np.ndarray
@@ -182,6 +185,7 @@ class _Compensation:
     jac: np.ndarray
     system: np.ndarray
     w: np.ndarray
+    adjoint_e: np.ndarray
     u: np.ndarray
     columns_t: np.ndarray
 
@@ -224,7 +228,7 @@ def _compensation(base: ScreeningBase, ks: np.ndarray, x_added: np.ndarray,
     u = h - np.linalg.solve(eye + jac_t @ block_t, rhs[:, :, None])[:, :, 0]
     u = np.where(valid_q, u, 0.0)
     return _Compensation(m, p, owner, fq, tq, valid_q, index_q, block_q, change, ds_f, ds_t, rho,
-                         jac, system, w, u, columns_t)
+                         jac, system, w, lam_e, u, columns_t)
 
 
 def _along_columns(comp: _Compensation, combination: np.ndarray) -> np.ndarray:
@@ -257,9 +261,8 @@ def predict_first_order(base: ScreeningBase, branches: np.ndarray,
     ks = np.asarray(branches, dtype=np.int64)
     comp = _compensation(base, ks, np.asarray(x_added_pu, dtype=float), with_columns=False)
     b_rho = np.einsum("qab,qb->qa", comp.block, comp.rho)
-    lam_e = np.where(comp.valid, base.adjoint[comp.index], 0.0)
     losses_pu = (base.losses_mw / base.grid.base_mva + (comp.ds_f + comp.ds_t).real
-                 - np.sum(lam_e * comp.rho, axis=1) - np.sum(comp.u * b_rho, axis=1))
+                 - np.sum(comp.adjoint_e * comp.rho, axis=1) - np.sum(comp.u * b_rho, axis=1))
     estimate = losses_pu * base.grid.base_mva
     # max |J0^-1 E w| per pair, a few branches at a time: their columns and steps then stay in
     # cache (PEGASE 2869, 128 branches x 6 points: 11 ms against 37 ms in one product)
@@ -635,60 +638,47 @@ class _Workers:
     """Where the screening's independent pieces of work run: in this process (`jobs` = 1), or
     in `jobs` forked worker processes that inherit the screening base (J0^-1, hundreds of MB on
     a large grid) and the placement context from the parent's memory instead of receiving them
-    pickled. `invert`, `predict_first_order` and `place` return their results in the order of
-    their tasks; `submit` returns one task's future, for the asynchronous stop rule."""
+    pickled. `submit` returns one task's future (the asynchronous stop rule), `run` a list of
+    tasks' results in their order."""
 
     def __init__(self, base: ScreeningBase, context, base_adm: Admittance, jobs: int):
         from synth.tcsc.placement import base_jacobian
         self.base, self.context, self.base_adm = base, context, base_adm
         self.base_factor = base_jacobian(context, base_adm)      # every NLP's first Newton step
-        self.jobs = max(1, int(jobs))
+        self.jobs = max(1, int(jobs)) if _can_fork() else 1     # no fork: the work stays here
         self.pool = None
         if self.jobs > 1:
-            import multiprocessing
-            methods = multiprocessing.get_all_start_methods()
-            if "fork" in methods:
-                self.pool = concurrent.futures.ProcessPoolExecutor(
-                    max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"),
-                    initializer=_adopt_worker_state, initargs=(base, context, base_adm, self.base_factor))
-            else:                        # no fork: the work stays in this process
-                self.jobs = 1
+            self.pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=self.jobs, mp_context=multiprocessing.get_context("fork"),
+                initializer=_adopt_worker_state, initargs=(base, context, base_adm, self.base_factor))
+
+    def submit(self, kind: str, task) -> concurrent.futures.Future:
+        """One task (`_run`) as a future, on a worker, or run here at once without workers. Its
+        result is (result, seconds the task took where it ran)."""
+        if self.pool is not None:
+            return self.pool.submit(_run_in_worker, kind, task)
+        future = concurrent.futures.Future()
+        future.set_result(_run(kind, task, self.base, self.context, self.base_adm, self.base_factor))
+        return future
+
+    def run(self, kind: str, tasks: list) -> list:
+        """The results of `tasks`, all of one kind, in their order."""
+        return [future.result()[0] for future in [self.submit(kind, task) for task in tasks]]
 
     def invert(self) -> None:
         """Fill the base's J0^-1 and its transpose, a share of the columns per worker: the
         arrays are a shared mapping made before the fork (`_shared_arrays`), so what a worker
         writes the parent and the other workers see."""
-        size = self.base.inverse.shape[0]
-        cuts = np.linspace(0, size, 4 * self.jobs + 1).astype(int)
-        list(self.pool.map(_invert_in_worker, list(zip(cuts[:-1], cuts[1:]))))
-
-    def predict_first_order(self, tasks: list[tuple[np.ndarray, np.ndarray]]) -> list[FirstOrderPrediction]:
-        """`predict_first_order(base, branches, x_added_pu)` for each task."""
-        if self.pool is None:
-            return [predict_first_order(self.base, b, x) for b, x in tasks]
-        return list(self.pool.map(_first_order_in_worker, tasks))
-
-    def place(self, tasks: list[tuple[int, TcscZone]]) -> list:
-        """`place_on_branch(context, k, zone, base_adm, base_factor)` for each task."""
-        from synth.tcsc.placement import place_on_branch
-        if self.pool is None:
-            return [place_on_branch(self.context, int(k), zone, self.base_adm, self.base_factor)
-                    for k, zone in tasks]
-        return list(self.pool.map(_place_in_worker, tasks))
-
-    def submit(self, kind: str, task):
-        """One task as a future: "predict" (branches, x_added_pu, outer_iterations) or "place"
-        (branch, zone), on a worker, or run here at once without workers. Its result is
-        (result, seconds the task took where it ran)."""
-        if self.pool is not None:
-            return self.pool.submit(_timed_in_worker, kind, task)
-        future = concurrent.futures.Future()
-        future.set_result(_timed(kind, task, self.base, self.context, self.base_adm, self.base_factor))
-        return future
+        cuts = np.linspace(0, self.base.inverse.shape[0], 4 * self.jobs + 1).astype(int)
+        self.run("invert", list(zip(cuts[:-1], cuts[1:])))
 
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(cancel_futures=True)
+
+
+def _can_fork() -> bool:
+    return "fork" in multiprocessing.get_all_start_methods()
 
 
 # What a forked worker of `_Workers` inherited: set once by the pool's initializer in the
@@ -700,12 +690,18 @@ def _adopt_worker_state(base, context, base_adm, base_factor) -> None:
     _WORKER_STATE.update(base=base, context=context, base_adm=base_adm, base_factor=base_factor)
 
 
-def _timed(kind: str, task, base, context, base_adm, base_factor):
-    import time
-
+def _run(kind: str, task, base, context, base_adm, base_factor):
+    """One task of the screening, timed: "invert" (first, stop: columns of J0^-1 into the
+    base's shared arrays), "first_order" (branches, x_added_pu: `predict_first_order`),
+    "predict" (branches, x_added_pu, outer_iterations: `predict`) or "place" (branch, zone:
+    `place_on_branch`)."""
     from synth.tcsc.placement import place_on_branch
     start = time.perf_counter()
-    if kind == "predict":
+    if kind == "invert":
+        result = invert_columns(base.factor, base.inverse, base.inverse_t, int(task[0]), int(task[1]))
+    elif kind == "first_order":
+        result = predict_first_order(base, *task)
+    elif kind == "predict":
         branches, x_added, outer = task
         result = predict(base, branches, x_added, outer_iterations=outer)
     else:
@@ -714,36 +710,18 @@ def _timed(kind: str, task, base, context, base_adm, base_factor):
     return result, time.perf_counter() - start
 
 
-def _timed_in_worker(kind: str, task):
+def _run_in_worker(kind: str, task):
     state = _WORKER_STATE
-    return _timed(kind, task, state["base"], state["context"], state["base_adm"], state["base_factor"])
-
-
-def _invert_in_worker(columns):
-    base = _WORKER_STATE["base"]
-    invert_columns(base.factor, base.inverse, base.inverse_t, int(columns[0]), int(columns[1]))
+    return _run(kind, task, state["base"], state["context"], state["base_adm"], state["base_factor"])
 
 
 def _shared_arrays(size: int, count: int) -> list[np.ndarray]:
     """`count` (size, size) float arrays on one anonymous shared mapping, which forked
     processes share (writes included) instead of copying."""
-    import mmap
     nbytes = size * size * 8
     mapping = mmap.mmap(-1, max(1, nbytes * count))      # MAP_SHARED, anonymous
     return [np.frombuffer(mapping, dtype=np.float64, count=size * size, offset=i * nbytes).reshape(size, size)
             for i in range(count)]
-
-
-def _first_order_in_worker(task):
-    branches, x_added = task
-    return predict_first_order(_WORKER_STATE["base"], branches, x_added)
-
-
-def _place_in_worker(task):
-    from synth.tcsc.placement import place_on_branch
-    k, zone = task
-    return place_on_branch(_WORKER_STATE["context"], int(k), zone, _WORKER_STATE["base_adm"],
-                           _WORKER_STATE["base_factor"])
 
 
 def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
@@ -784,8 +762,6 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
         the tasks of the rest took, summed over the workers: prediction_s (tier 1), refine_s
         (tiers 2a, 2b), exact_s).
     """
-    import time
-
     from synth.tcsc.placement import solve_compensated
 
     start = time.perf_counter()
@@ -794,9 +770,8 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
     base_adm = build_admittance(grid, context.x_base_pu)
     flow = solve_compensated(context, base_adm, context.v_base, keep_jacobian=False)
     positions = flow.positions if flow.positions is not None else state_positions(grid)
-    import multiprocessing
     # with workers, J0^-1 is inverted on them, into memory they share with this process
-    shared = jobs > 1 and "fork" in multiprocessing.get_all_start_methods()
+    shared = jobs > 1 and _can_fork()
     base = screening_base(grid, flow.v, flow.sbus, positions, context.x_base_pu,
                           inverse_out=tuple(_shared_arrays(positions.size, 2)) if shared else None)
     workers = _Workers(base, context, base_adm, jobs)
@@ -812,8 +787,6 @@ def place_screened(context, candidates, zones, *, keep: int = 1, jobs: int = 1,
 def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zones, keep: int,
             progress, start: float, inverse_s: float):
     """The body of `place_screened` once the base and the workers exist."""
-    import time
-
     grid = context.grid
     # tier 0: every (branch, zone) at the zone's ends and middle, all zones in one pass per batch
     x_points = []
@@ -828,7 +801,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
     # the batches go to the workers in groups so that progress moves while they run
     group = max(1, 2 * workers.jobs)
     for first in range(0, len(tasks), group):
-        results_0.extend(workers.predict_first_order(tasks[first:first + group]))
+        results_0.extend(workers.run("first_order", tasks[first:first + group]))
         if progress is not None:
             progress("screening", len(results_0), len(tasks))
     losses_0 = np.concatenate([r.losses_mw for r in results_0]) if results_0 else np.zeros((0, 3 * len(zones)))
@@ -883,7 +856,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
         def place(rows):
             """The exact placements of `rows` (tier 3) on the workers, at once: the fallback."""
             nonlocal decided
-            placed = workers.place([(int(ks[i]), zone) for i in rows])
+            placed = workers.run("place", [(int(ks[i]), zone) for i in rows])
             for i, result in zip(rows, placed):
                 solved[i] = True
                 solved_here.append(result)

@@ -624,14 +624,12 @@ def first_order_bounds_mw(losses_mw: np.ndarray, step_pu: np.ndarray, base_mva: 
                           kappa: float = KAPPA_FIRST_ORDER) -> tuple[np.ndarray, np.ndarray]:
     """Tier 0's (estimated minimum, optimistic bound) per branch, from its first-order
     estimates at the zone's ends and middle (m, 3) and the largest step at those points (m,):
-    the minimum as in tier 1 (of the three and of the parabola through them), the allowance
-    KAPPA_FIRST_ORDER baseMVA step^2 + the interpolation term + FLOOR_MW; -inf where the step
-    exceeds FIRST_ORDER_STEP_LIMIT (the model is not trusted there)."""
+    `bounds_mw` with step^2 in place of the residual and KAPPA_FIRST_ORDER in place of KAPPA;
+    -inf where the step exceeds FIRST_ORDER_STEP_LIMIT (the model is not trusted there)."""
     minimum = _parabola_minimum(losses_mw)
-    interpolation = 0.5 * np.abs(losses_mw[:, 0] - 2.0 * losses_mw[:, 1] + losses_mw[:, 2])
-    bound = minimum - (kappa * base_mva * step_pu ** 2 + interpolation + FLOOR_MW)
-    trusted = np.isfinite(bound) & (step_pu <= FIRST_ORDER_STEP_LIMIT)
-    return minimum, np.where(trusted, bound, -np.inf)
+    prediction = ZonePrediction(np.arange(len(losses_mw)), losses_mw, minimum, step_pu ** 2)
+    bound = bounds_mw(prediction, base_mva, kappa)
+    return minimum, np.where(step_pu <= FIRST_ORDER_STEP_LIMIT, bound, -np.inf)
 
 
 class _Workers:

@@ -23,11 +23,13 @@ What is timed (median of the repeats, after one untimed warm-up run):
 Ratios are ours / peer: below 1 means we are faster. The size table runs ours on every shipped
 case (including the PEGASE grids) with the same stopping rule.
 
-With `--lu`: the sparse LU of the Newton Jacobian at each case's solution, KLU (kvxopt, what
-`synth.grid.jacobian` uses: one symbolic analysis per pattern, then `klu.numeric`) against
+With `--lu`: the sparse LU of the Newton Jacobian at each case's solution, KLU (`synth.grid.klu`,
+what `synth.grid.jacobian` uses: one symbolic analysis per pattern, then a factorisation with
+partial pivoting, or a refactorisation on the pivots of a dropped LU of the pattern) against
 SuperLU (`scipy.sparse.linalg.splu` with its best setting on these matrices, a minimum-degree
-order of J + J^T and SymmetricMode), on the same matrix in one run: the factorisation, one solve,
-and a 160-column solve (a batch of the screening's chord steps), median of the repeats, and the
+order of J + J^T and SymmetricMode), on the same matrix in one run: the factorisation followed
+by its first solve (which, after a refactorisation, is checked), one more solve, and a
+160-column solve (a batch of the screening's chord steps), median of the repeats, and the
 largest residual |J x - b| of each.
 """
 from __future__ import annotations
@@ -181,17 +183,28 @@ def compare_lu(name: str, repeats: int) -> dict:
     rng = np.random.default_rng(0)
     b, block = rng.standard_normal(jacobian.shape[0]), rng.standard_normal((jacobian.shape[0], 160))
 
-    def klu_factor():
-        return factorise_jacobian(admittance.ybus, result.v, positions.pvpq, positions.pq)
+    klu = factorise_jacobian(admittance.ybus, result.v, positions.pvpq, positions.pq)
+    symbolic, values = klu.lu.symbolic, klu.lu.values
+
+    def klu_factor_solve():
+        return symbolic.factor(values, recycle=False).solve(b)
+
+    def klu_refactor_solve():                  # the previous call's LU is dropped: recycled
+        return symbolic.factor(values).solve(b)
 
     def superlu_factor():
         return spla.splu(jacobian, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.01,
                          options={"SymmetricMode": True})
 
-    klu, superlu = klu_factor(), superlu_factor()
+    def superlu_factor_solve():
+        return superlu_factor().solve(b)
+
+    superlu = superlu_factor()
     few = max(3, repeats // 4)
     return {"case": name, "size": int(jacobian.shape[0]), "nnz": int(jacobian.nnz),
-            "klu_factor_s": _median_s(klu_factor, repeats), "superlu_factor_s": _median_s(superlu_factor, repeats),
+            "klu_factor_s": _median_s(klu_factor_solve, repeats),
+            "klu_refactor_s": _median_s(klu_refactor_solve, repeats),
+            "superlu_factor_s": _median_s(superlu_factor_solve, repeats),
             "klu_solve_s": _median_s(lambda: klu.solve(b), repeats),
             "superlu_solve_s": _median_s(lambda: superlu.solve(b), repeats),
             "klu_solve160_s": _median_s(lambda: klu.solve(block), few),
@@ -208,12 +221,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.lu:
         print(f"Sparse LU of the Newton Jacobian at the solution, median of {args.repeats} (ms)")
-        print(f"{'case':<16}{'J size':>7}{'nnz':>8}{'KLU fact':>10}{'SuperLU':>9}{'ratio':>7}"
+        print("factorisation + first solve: KLU with pivoting, KLU refactorised (checked), SuperLU")
+        print(f"{'case':<16}{'J size':>7}{'nnz':>8}{'KLU fact':>10}{'refact':>8}{'ratio':>7}{'SuperLU':>9}{'ratio':>7}"
               f"{'KLU solve':>11}{'SuperLU':>9}{'ratio':>7}{'KLU 160':>9}{'SuperLU':>9}{'ratio':>7}")
         for name in LU_CASES:
             r = compare_lu(name, args.repeats)
             ms = {k: v * 1e3 for k, v in r.items() if k.endswith("_s")}
-            print(f"{r['case']:<16}{r['size']:>7}{r['nnz']:>8}{ms['klu_factor_s']:>10.2f}{ms['superlu_factor_s']:>9.2f}"
+            print(f"{r['case']:<16}{r['size']:>7}{r['nnz']:>8}{ms['klu_factor_s']:>10.2f}"
+                  f"{ms['klu_refactor_s']:>8.2f}{r['klu_refactor_s'] / r['klu_factor_s']:>7.2f}"
+                  f"{ms['superlu_factor_s']:>9.2f}"
                   f"{r['klu_factor_s'] / r['superlu_factor_s']:>7.2f}{ms['klu_solve_s']:>11.3f}"
                   f"{ms['superlu_solve_s']:>9.3f}{r['klu_solve_s'] / r['superlu_solve_s']:>7.2f}"
                   f"{ms['klu_solve160_s']:>9.1f}{ms['superlu_solve160_s']:>9.1f}"

@@ -22,11 +22,10 @@ from __future__ import annotations
 import dataclasses
 import threading
 
-import kvxopt
 import numpy as np
 import scipy.sparse as sp
-from kvxopt import klu
 
+from synth.grid import klu
 from synth.grid.admittance import PatternCache
 
 
@@ -96,10 +95,12 @@ def dsbus_dv(ybus: sp.csr_matrix, v: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_
             sp.csr_matrix((d_vm, ybus.indices, ybus.indptr), shape=shape))
 
 
-# The sparse LU is KLU (SuiteSparse, through kvxopt), the LU made for circuit matrices: a
-# block-triangular form and an AMD order chosen once per pattern (`klu.symbolic`), then a
-# numeric factorisation per Newton step. On the PEGASE 2869 Jacobian (5.2k x 5.2k) it factorises
-# in 0.28 of SuperLU's time and solves in 0.26 of it (docs/powerflow.md, section 3).
+# The sparse LU is KLU (SuiteSparse's, bound in `synth.grid.klu`), the LU made for circuit
+# matrices: a block-triangular form and an AMD order chosen once per pattern (`klu.Symbolic`),
+# then a numeric factorisation per Newton step, with pivoting or, given the LU of the previous
+# step, as a refactorisation on its pivot sequence. On the PEGASE 2869 Jacobian (5.2k x 5.2k) a
+# factorisation with pivoting takes 0.28 of SuperLU's time, a solve 0.26 of it, and a
+# refactorisation a third of a factorisation (docs/powerflow.md, section 3).
 
 
 class _JacobianPattern:
@@ -141,9 +142,9 @@ class _JacobianPattern:
         nnz = ybus.nnz
         source = np.r_[2 * self.j11, 2 * nnz + 2 * self.j12, 2 * self.j21 + 1, 2 * nnz + 2 * self.j22 + 1]
         self.source_csr, self.source_csc = source[self.order], source[self.csc_order]
+        self.csc_indptr = np.r_[0, np.cumsum(np.bincount(self.j_cols, minlength=self.size))]
         self.symbolic = None             # KLU's analysis of the pattern, at the first factorisation
-        self.klu_matrix = None           # one kvxopt matrix whose values each factorisation refills
-        self.lock = threading.Lock()     # ... so one factorisation at a time
+        self.lock = threading.Lock()     # ... made once
 
     def values(self, ybus: sp.csr_matrix, v: np.ndarray, source: np.ndarray) -> np.ndarray:
         """J's entries in the order `source` (`source_csr` or `source_csc`)."""
@@ -156,21 +157,15 @@ class _JacobianPattern:
                              shape=(self.size, self.size))
 
     def factorise(self, ybus: sp.csr_matrix, v: np.ndarray) -> "JacobianFactor":
-        """One sparse LU (KLU) of J(v); RuntimeError if J is singular."""
-        values = kvxopt.matrix(self.values(ybus, v, self.source_csc))
+        """One sparse LU (KLU) of J(v); RuntimeError if J is singular.
+
+        When an earlier LU of this pattern has been dropped, this is a refactorisation into it
+        on its pivot sequence, checked (`synth.grid.klu`)."""
+        values = self.values(ybus, v, self.source_csc)
         with self.lock:
-            if self.klu_matrix is None:
-                self.klu_matrix = kvxopt.spmatrix(values, kvxopt.matrix(self.j_rows[self.csc_order]),
-                                                  kvxopt.matrix(self.j_cols[self.csc_order]),
-                                                  (self.size, self.size))
-                self.symbolic = klu.symbolic(self.klu_matrix)
-            else:
-                self.klu_matrix.V = values
-            try:
-                numeric = klu.numeric(self.klu_matrix, self.symbolic)
-            except ArithmeticError as exc:
-                raise RuntimeError(f"Factor is exactly singular ({exc})") from None
-        return JacobianFactor(self.klu_matrix, self.symbolic, numeric, self.pvpq, self.pq,
+            if self.symbolic is None:
+                self.symbolic = klu.Symbolic(self.size, self.csc_indptr, self.j_rows[self.csc_order])
+        return JacobianFactor(self.symbolic.factor(values), self.pvpq, self.pq,
                               np.array(v, dtype=complex))
 
 
@@ -184,26 +179,18 @@ REFINEMENT_STEPS = 2
 class JacobianFactor:
     """The LU of the Newton Jacobian J at the voltage `v`, for the classification (pvpq, pq).
 
-    KLU's numeric factorisation holds its own L and U: `matrix` (the pattern's, refilled by later
-    factorisations) only gives the solves their size and type. J s = r and J^T y = r both use it.
-    With `exact` (J at `v`, CSR) the LU is that of a nearby Jacobian and every solve is refined
-    against `exact` (REFINEMENT_STEPS), so it solves with J at `v` all the same.
+    `lu` is KLU's numeric factorisation (`synth.grid.klu.Numeric`); J s = r and J^T y = r both
+    use it. With `exact` (J at `v`, CSR) the LU is that of a nearby Jacobian and every solve is
+    refined against `exact` (REFINEMENT_STEPS), so it solves with J at `v` all the same.
     """
-    matrix: object
-    symbolic: object
-    numeric: object
+    lu: klu.Numeric
     pvpq: np.ndarray
     pq: np.ndarray
     v: np.ndarray
     exact: sp.csr_matrix | None = None
 
     def _lu_solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
-        # kvxopt reads a Fortran-ordered buffer without an element-wise copy, and its result is
-        # returned as a (Fortran-ordered) numpy view of the solved work matrix
-        work = kvxopt.matrix(np.asfortranarray(rhs if rhs.ndim == 2 else rhs[:, None]))
-        klu.solve(self.matrix, self.symbolic, self.numeric, work, trans)
-        solution = np.asarray(work)
-        return solution if rhs.ndim == 2 else solution[:, 0]
+        return self.lu.solve(rhs, transposed=(trans == "T"))
 
     def _solve(self, rhs: np.ndarray, trans: str) -> np.ndarray:
         rhs = np.asarray(rhs, dtype=float)

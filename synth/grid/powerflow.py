@@ -158,6 +158,9 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
             if iterations == 1 and first_factor is not None:
                 factor, dx = None, -first_factor.solve(f)      # no LU of its own to keep
             else:
+                # the previous step's LU is dropped first, so that this one is a
+                # refactorisation into its storage, on its pivots (synth.grid.klu)
+                factor = None
                 factor = pattern.factorise(ybus, v)
                 dx = -factor.solve(f)
         except RuntimeError as exc:      # KLU: "Factor is exactly singular"
@@ -189,6 +192,7 @@ def newton_raphson(ybus: sp.csr_matrix, sbus: np.ndarray, v0: np.ndarray, ref: n
             jacobian = factor.refined_at(pattern.matrix(ybus, v), v)
         else:
             try:
+                factor = None
                 jacobian = pattern.factorise(ybus, v)
             except RuntimeError:         # singular at the solution: the caller factorises (and fails)
                 jacobian = None

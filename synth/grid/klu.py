@@ -28,6 +28,7 @@ several threads need no lock; ctypes releases the GIL while KLU runs.
 from __future__ import annotations
 
 import ctypes
+import ctypes.util
 import glob
 import os
 
@@ -63,15 +64,19 @@ REFACTOR_BACKWARD_ERROR = 1e-12
 
 
 def _library_path() -> str:
-    """kvxopt's bundled libklu (auditwheel puts it in kvxopt.libs, delocate in kvxopt/.dylibs)."""
+    """kvxopt's bundled libklu (auditwheel puts it in kvxopt.libs, delocate in kvxopt/.dylibs),
+    else the system's (a kvxopt built against it)."""
     package = os.path.dirname(kvxopt.__file__)
     for pattern in (os.path.join(package, os.pardir, "kvxopt.libs", "libklu*.so*"),
                     os.path.join(package, ".dylibs", "libklu*.dylib")):
         found = sorted(glob.glob(pattern))
         if found:
             return found[0]
-    raise ImportError(f"KLU's shared library was not found beside kvxopt ({package}); "
-                      "synth.grid.klu needs the kvxopt wheel, which bundles SuiteSparse")
+    system = ctypes.util.find_library("klu")
+    if system:
+        return system
+    raise ImportError(f"KLU's shared library was found neither beside kvxopt ({package}) nor on "
+                      "the system; synth.grid.klu needs the kvxopt wheel, which bundles SuiteSparse")
 
 
 def _bind(library: ctypes.CDLL) -> ctypes.CDLL:

@@ -31,6 +31,7 @@ import ctypes
 import ctypes.util
 import glob
 import os
+import threading
 
 import numpy as np
 import scipy.sparse as sp
@@ -146,6 +147,11 @@ class Symbolic:
         self.line_entries = int(max(np.max(np.diff(self.indptr), initial=0),
                                     np.max(np.bincount(self.indices, minlength=1), initial=0)))
         self._spare: list[int] = []
+        # one scipy matrix of the pattern whose values each check points at (building a new
+        # one per check, with scipy's format checks, costs as much as the product)
+        self._product = sp.csc_matrix((np.zeros(self.indices.size), self.indices, self.indptr),
+                                      shape=(self.n, self.n))
+        self._product_lock = threading.Lock()
         common = _common()
         self._handle = _KLU.klu_analyze(self.n, self.indptr.ctypes.data, self.indices.ctypes.data,
                                         ctypes.byref(common))
@@ -239,9 +245,11 @@ class Numeric:
         self._handle, self._checked = handle, True
 
     def _backward_error(self, rhs: np.ndarray, x: np.ndarray, transposed: bool) -> float:
-        n, symbolic = self.symbolic.n, self.symbolic
-        a = sp.csc_matrix((self._values, symbolic.indices, symbolic.indptr), shape=(n, n))
-        residual = rhs - (a.T @ x if transposed else a @ x)
+        symbolic = self.symbolic
+        with symbolic._product_lock:
+            a = symbolic._product
+            a.data = self._values
+            residual = rhs - (a.T @ x if transposed else a @ x)
         norm_bound = float(np.max(np.abs(self._values))) * symbolic.line_entries
         scale = norm_bound * float(np.max(np.abs(x))) + float(np.max(np.abs(rhs)))
         error = float(np.max(np.abs(residual))) / scale if scale > 0 else 0.0

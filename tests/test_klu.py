@@ -1,5 +1,7 @@
 """KLU through its C interface (synth.grid.klu): solves against scipy's, the recycled LU's
 refactorisation, and the check that turns a refactorisation on bad pivots into a pivoted one."""
+import pickle
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -99,3 +101,5 @@ def test_singular_matrix_and_wrong_shapes_are_refused():
         lu.solve(np.ones(3))
     with pytest.raises(ValueError, match="CSC pattern"):
         klu.Symbolic(3, pattern.indptr, pattern.indices)
+    with pytest.raises(TypeError, match="pickled"):          # a raw pointer in another process
+        pickle.dumps(lu)

@@ -191,6 +191,9 @@ class Symbolic:
             raise RuntimeError(f"Factor is exactly singular (KLU status {common.status})")
         return handle
 
+    def __reduce__(self):
+        raise TypeError("a KLU analysis lives in this process's memory and cannot be pickled")
+
     def _give_back(self, handle: int) -> None:
         if len(self._spare) < SPARE_LUS:
             self._spare.append(handle)
@@ -233,6 +236,9 @@ class Numeric:
         self._handle = handle
         self._values = values            # the matrix it factorises
         self._checked = checked          # False: refactorised, its first solve not yet checked
+
+    def __reduce__(self):
+        raise TypeError("a KLU factorisation lives in this process's memory and cannot be pickled")
 
     @property
     def values(self) -> np.ndarray:

@@ -103,3 +103,23 @@ def test_singular_matrix_and_wrong_shapes_are_refused():
         klu.Symbolic(3, pattern.indptr, pattern.indices)
     with pytest.raises(TypeError, match="pickled"):          # a raw pointer in another process
         pickle.dumps(lu)
+
+
+def test_threads_solving_through_one_unchecked_refactorisation_all_get_the_stable_solve():
+    # the check's refactorisation with pivoting changes the LU: it runs once, under the LU's
+    # lock, and every thread's solve is one of the stable LU
+    import concurrent.futures
+
+    pattern = _csc(np.ones((2, 2)))
+    symbolic = klu.Symbolic(2, pattern.indptr, pattern.indices)
+    bad = np.array([[1e-14, 1.0], [1.0, 1.0]])
+    b = np.array([1.0, 2.0])
+    expected = np.linalg.solve(bad, b)
+    with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
+        for _ in range(50):
+            lu = symbolic.factor(_csc(np.array([[1.0, 0.5], [0.5, 1.0]])).data)
+            del lu                                   # its pivots are kept for the next one
+            lu = symbolic.factor(_csc(bad).data)
+            solutions = list(pool.map(lambda _: lu.solve(b), range(8)))
+            for x in solutions:
+                np.testing.assert_allclose(x, expected, rtol=1e-12)

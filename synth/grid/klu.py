@@ -5,7 +5,7 @@ kvxopt ships KLU as a shared library and wraps its analysis, factorisation and s
 same pattern and so skips the pivot search and the symbolic work of the left-looking kernel. On
 the PEGASE 2869 power-flow Jacobian (5.2k x 5.2k, 36.6k entries) a factorisation with pivoting
 takes about 5.2 ms and a refactorisation about 1.7 ms (docs/powerflow.md, section 3). This module
-binds the seven functions it needs, from the library kvxopt installed, with ctypes:
+binds the eight functions it needs, from the library kvxopt installed, with ctypes:
 
     klu_defaults, klu_analyze, klu_free_symbolic     the pattern's analysis (BTF + AMD order)
     klu_factor, klu_refactor, klu_free_numeric       L U = P A Q on that order
@@ -22,8 +22,9 @@ for the new ones. `Numeric` therefore checks the first solve after a refactorisa
 normwise backward error) and factorises afresh with pivoting when it exceeds
 `REFACTOR_BACKWARD_ERROR`: every solve it returns is one of a stable LU.
 
-Every call gets its own `klu_common` (the struct holds the call's status), so calls from
-several threads need no lock; ctypes releases the GIL while KLU runs.
+Every call gets its own `klu_common` (the struct holds the call's status), and ctypes releases
+the GIL while KLU runs; the one step that changes an LU after it was made (the check's
+refactorisation with pivoting) holds the LU's lock, so solves from several threads are safe.
 """
 from __future__ import annotations
 
@@ -236,6 +237,7 @@ class Numeric:
         self._handle = handle
         self._values = values            # the matrix it factorises
         self._checked = checked          # False: refactorised, its first solve not yet checked
+        self._lock = threading.Lock()    # held while the first solve is checked
 
     def __reduce__(self):
         raise TypeError("a KLU factorisation lives in this process's memory and cannot be pickled")
@@ -267,13 +269,17 @@ class Numeric:
         rhs = np.asarray(rhs, dtype=np.float64)
         if rhs.shape[0] != n:
             raise ValueError(f"right-hand side of {rhs.shape[0]} rows for an {n} x {n} LU")
-        solution = self._klu_solve(rhs, transposed)
-        if not self._checked and solution.size:
-            if self._backward_error(rhs, solution, transposed) > REFACTOR_BACKWARD_ERROR:
-                self._factor_afresh()
-                solution = self._klu_solve(rhs, transposed)
-            self._checked = True
-        return solution
+        if not self._checked:
+            with self._lock:
+                if not self._checked:    # (another thread may have checked it meanwhile)
+                    solution = self._klu_solve(rhs, transposed)
+                    if solution.size:
+                        if self._backward_error(rhs, solution, transposed) > REFACTOR_BACKWARD_ERROR:
+                            self._factor_afresh()
+                            solution = self._klu_solve(rhs, transposed)
+                        self._checked = True
+                    return solution
+        return self._klu_solve(rhs, transposed)
 
     def _klu_solve(self, rhs: np.ndarray, transposed: bool) -> np.ndarray:
         n = self.symbolic.n

@@ -111,15 +111,16 @@ def test_threads_solving_through_one_unchecked_refactorisation_all_get_the_stabl
     import concurrent.futures
 
     pattern = _csc(np.ones((2, 2)))
-    symbolic = klu.Symbolic(2, pattern.indptr, pattern.indices)
     bad = np.array([[1e-14, 1.0], [1.0, 1.0]])
     b = np.array([1.0, 2.0])
     expected = np.linalg.solve(bad, b)
     with concurrent.futures.ThreadPoolExecutor(max_workers=4) as pool:
         for _ in range(50):
+            symbolic = klu.Symbolic(2, pattern.indptr, pattern.indices)   # no spare LU yet
             lu = symbolic.factor(_csc(np.array([[1.0, 0.5], [0.5, 1.0]])).data)
             del lu                                   # its pivots are kept for the next one
             lu = symbolic.factor(_csc(bad).data)
+            assert not lu._checked                   # refactorised on the diagonal pivot 1e-14
             solutions = list(pool.map(lambda _: lu.solve(b), range(8)))
             for x in solutions:
                 np.testing.assert_allclose(x, expected, rtol=1e-12)

@@ -97,10 +97,11 @@ def dsbus_dv(ybus: sp.csr_matrix, v: np.ndarray) -> tuple[sp.csr_matrix, sp.csr_
 
 # The sparse LU is KLU (SuiteSparse's, bound in `synth.grid.klu`), the LU made for circuit
 # matrices: a block-triangular form and an AMD order chosen once per pattern (`klu.Symbolic`),
-# then a numeric factorisation per Newton step, with pivoting or, given the LU of the previous
-# step, as a refactorisation on its pivot sequence. On the PEGASE 2869 Jacobian (5.2k x 5.2k) a
-# factorisation with pivoting takes 0.28 of SuperLU's time, a solve 0.26 of it, and a
-# refactorisation a third of a factorisation (docs/powerflow.md, section 3).
+# then a numeric factorisation per Newton step: with pivoting, or, into an LU of the pattern that
+# was dropped (the previous step's), a refactorisation on its pivot sequence. On the PEGASE 2869
+# Jacobian (5.2k x 5.2k) a factorisation with pivoting takes 0.28 of SuperLU's time and a solve
+# 0.26 of it; a refactorisation with its checked first solve 0.56-0.69 of a factorisation with
+# its solve (docs/powerflow.md, section 3).
 
 
 class _JacobianPattern:
@@ -144,7 +145,7 @@ class _JacobianPattern:
         self.source_csr, self.source_csc = source[self.order], source[self.csc_order]
         self.csc_indptr = np.r_[0, np.cumsum(np.bincount(self.j_cols, minlength=self.size))]
         self.symbolic = None             # KLU's analysis of the pattern, at the first factorisation
-        self.lock = threading.Lock()     # ... made once
+        self.lock = threading.Lock()     # ... made once, under this lock
 
     def values(self, ybus: sp.csr_matrix, v: np.ndarray, source: np.ndarray) -> np.ndarray:
         """J's entries in the order `source` (`source_csr` or `source_csc`)."""

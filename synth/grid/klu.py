@@ -57,7 +57,6 @@ class KluCommon(ctypes.Structure):
 
 
 KLU_OK = 0
-KLU_SINGULAR = 1
 
 # The largest normwise backward error of the first solve through a refactorised LU (`Numeric`);
 # a stable LU of a double matrix gives about 1e-16 here, a refactorisation whose reused pivots
@@ -167,12 +166,12 @@ class Symbolic:
         meets a zero pivot, the matrix is factorised with partial pivoting (`klu_factor`).
 
         Raises RuntimeError "Factor is exactly singular" when a pivot is zero."""
-        values = self._values(values)
-        if not (recycle and self._spare):
-            return Numeric(self, self._pivoted(values), values)
+        values = self._as_values(values)
         try:
-            handle = self._spare.pop()
-        except IndexError:               # another thread took the last one
+            handle = self._spare.pop() if recycle else None
+        except IndexError:               # none spare (list.pop is atomic across threads)
+            handle = None
+        if handle is None:
             return Numeric(self, self._pivoted(values), values)
         common = _common()
         done = _KLU.klu_refactor(self.indptr.ctypes.data, self.indices.ctypes.data,
@@ -201,7 +200,7 @@ class Symbolic:
         else:
             _free_numeric(handle)
 
-    def _values(self, values: np.ndarray) -> np.ndarray:
+    def _as_values(self, values: np.ndarray) -> np.ndarray:
         values = np.ascontiguousarray(values, dtype=np.float64)
         if values.shape != self.indices.shape:
             raise ValueError(f"{values.size} values for a pattern of {self.indices.size} entries")

@@ -851,17 +851,23 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
         exact_losses: list[float] = []
         solved_here, unsolved, worst, worst_first, fallback = [], 0, -math.inf, -math.inf, False
 
-        def place(rows):
-            """The exact placements of `rows` (tier 3) on the workers, at once: the fallback."""
-            nonlocal decided
-            placed = workers.run("place", [(int(ks[i]), zone) for i in rows])
-            for i, result in zip(rows, placed):
-                solved[i] = True
-                solved_here.append(result)
-            decided += len(rows)
+        def record(i, result, seconds):
+            """What every exact result of pair i counts towards, in the stop rule or the fallback."""
+            nonlocal decided, unsolved, exact_s
+            solved[i] = True
+            solved_here.append(result)
+            decided += 1
+            unsolved += not result.solved
+            exact_s += seconds
             if progress is not None:
                 progress("placement", decided, total)
-            return placed
+
+        def place_all_rest():
+            """The fallback: the exact placements of every pair not solved yet, on the workers."""
+            rest = np.flatnonzero(~solved)
+            futures = [workers.submit("place", (int(ks[i]), zone)) for i in rest]
+            for i, future in zip(rest, futures):
+                record(i, *future.result())
 
         def next_task():
             """The stop rule's next piece of work, among the pairs not already being worked on:
@@ -904,15 +910,10 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
             refined_fine_count += rows.size if to == 3 else 0
             bound[rows] = bound_of(rows)
 
-        def take_placement(i, result):
-            nonlocal decided, unsolved, worst, worst_first, fallback
-            solved[i] = True
-            solved_here.append(result)
-            decided += 1
-            if progress is not None:
-                progress("placement", decided, total)
+        def take_placement(i, result, seconds):
+            nonlocal worst, worst_first, fallback
+            record(i, result, seconds)
             if not result.solved:
-                unsolved += 1
                 return
             exact_losses.append(result.losses_mw)
             estimate, own_bound = (value[0] for value in estimate_of(np.array([i])))
@@ -948,8 +949,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
                 busy[rows] = False
                 result, seconds = future.result()
                 if kind == "place":
-                    exact_s += seconds
-                    take_placement(rows[0], result)
+                    take_placement(rows[0], result, seconds)
                 else:
                     if to == 1:
                         prediction_s += seconds
@@ -957,8 +957,7 @@ def _screen(context, base: ScreeningBase, workers: _Workers, ks: np.ndarray, zon
                         refine_s += seconds
                     take_prediction(rows, to, result)
         if fallback:
-            rest = np.flatnonzero(~solved)
-            unsolved += sum(not r.solved for r in place(rest))
+            place_all_rest()
         rest = np.flatnonzero(~solved)
         decided += rest.size
         if progress is not None:

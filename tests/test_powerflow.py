@@ -367,6 +367,21 @@ def test_klu_factor_solves_against_scipy_and_outlives_the_next_factorisation():
         assert factor.solve(b).shape == b.shape and factor.solve(block).shape == block.shape
 
 
+@pytest.mark.parametrize(("name", "band_buses", "band", "outside"), [
+    ("case57", 57, (0.94, 1.06), [31]), ("case2869pegase", 2860, (0.9, 1.1), [])])
+def test_grid_keeps_the_case_voltage_limits(name, band_buses, band, outside):
+    """VMIN, VMAX (bus columns 13, 12) per bus: one band on the IEEE cases, 0.9-1.1 pu at most
+    PEGASE buses (0.7-1.3 at the rest). PEGASE 2869's own operating point lies inside them;
+    case57's leaves them at bus 31 only (0.936 pu)."""
+    grid = grid_from_case(load_case(name))
+    in_band = (grid.vmin_pu == band[0]) & (grid.vmax_pu == band[1])
+    assert in_band.sum() == band_buses
+    assert np.all(grid.vmin_pu >= 0.7) and np.all(grid.vmax_pu <= 1.3)
+    vm = np.abs(solve_power_flow(grid, tol_pu=1e-10).v)
+    off = (vm < grid.vmin_pu) | (vm > grid.vmax_pu)
+    assert grid.bus_ids[off].tolist() == outside
+
+
 def test_klu_factor_reports_a_singular_jacobian():
     from synth.grid.jacobian import factorise_jacobian
     grid = grid_from_case(load_case("case57"))
@@ -480,6 +495,10 @@ def _case_text(replace_from: str, replace_to: str) -> str:
     ("mpc.baseMVA = 100;", "mpc.baseMVA = -100;", "baseMVA", "positive"),
     ("\t1\t2\t0.01938\t0.05917", "\t1\t2\t0\t0", "branch[1]", "r = x = 0"),
     ("\t1\t5\t0.05403", "\t5\t5\t0.05403", "branch[2]", "to itself"),
+    ("\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t0.94;",
+     "\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t1.2;", "bus[1]", "voltage limits"),
+    ("\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t0.94;",
+     "\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t0;", "bus[1]", "voltage limits"),
 ])
 def test_reader_rejects_malformed_files_naming_the_row(tmp_path, old, new, field, reason):
     path = tmp_path / "broken.m"

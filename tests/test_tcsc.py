@@ -565,6 +565,39 @@ def test_verify_catches_a_tampered_artifact(artifact):
     assert not report.passed
 
 
+def test_verify_holds_bus_voltages_to_the_case_limits(artifact, monkeypatch):
+    """The ramp's voltage check counts buses outside the case's own VMIN, VMAX (MATPOWER's bus
+    columns 12-13), not a fixed band: with every limit wide it passes; with one bus's VMAX put
+    between its |V| without and with the TCSC at nominal load, that bus counts against the TCSC
+    and the check fails."""
+    import dataclasses
+    import verify.tcsc as verify_tcsc
+    from synth.artifact import Artifact
+    from verify import verify_artifact
+
+    data = json.loads(artifact.read_text())
+    grid = load_grid("case57")
+    k, alpha = int(data["controller"]["branch_index"]), float(data["controller"]["alpha_deg"])
+    x_with = grid.x_pu.copy()
+    x_with[k] += device.tcsc_reactance_pu(alpha, X_L, X_C)
+    vm_with = np.abs(pf.solve_power_flow(grid, x_pu=x_with, tol_pu=1e-10).v)
+    vm_without = np.abs(pf.solve_power_flow(grid, tol_pu=1e-10).v)
+    bus = int(np.argmax(vm_with - vm_without))
+    assert vm_with[bus] - vm_without[bus] > 1e-4
+
+    def check_with(vmax_at_bus):
+        vmax = np.full(grid.n_bus, 1.5)
+        vmax[bus] = vmax_at_bus
+        wide = dataclasses.replace(grid, vmin_pu=np.full(grid.n_bus, 0.5), vmax_pu=vmax)
+        monkeypatch.setattr(verify_tcsc, "load_grid", lambda case, sha256=None: wide)
+        report = verify_artifact(Artifact.from_dict(data))
+        return [c for c in report.checks if "voltage limits" in c.name][0]
+
+    assert check_with(1.5).passed and check_with(1.5).value == 0
+    failed = check_with(0.5 * (vm_with[bus] + vm_without[bus]))
+    assert not failed.passed and failed.value >= 1
+
+
 def test_spec_with_several_devices_and_listed_candidates():
     from problems.catalog import solve
 

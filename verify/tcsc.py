@@ -12,8 +12,9 @@
    computed independently (fixed-angle power flows at the zone's two ends); the controller
    must hold the setpoint exactly where it is reachable and say "unreachable" (a clear error;
    it then saturates at the zone limit nearest the setpoint) where it is not, with alpha always
-   inside its zone and away from resonance. Bus voltages are reported against 0.94-1.06 pu and
-   compared with the uncompensated grid. With several devices the first one controls its
+   inside its zone and away from resonance. Bus voltages are held to the case's own limits
+   (MATPOWER's VMIN, VMAX per bus: 0.94-1.06 pu on the IEEE cases, 0.9-1.1 pu and wider on
+   PEGASE's): the TCSC must not put more buses outside them than the uncompensated grid has. With several devices the first one controls its
    branch's flow and the others stay at their certified angles; the ramp's power flows are
    without Q limits (the flow controller has none).
 """
@@ -27,7 +28,7 @@ import numpy as np
 
 from synth.errors import SynthError
 from synth.grid.cases import load_grid
-from synth.grid.network import Grid
+from synth.grid.network import ISOLATED, Grid
 from synth.grid.powerflow import recheck_mismatch_pu, solve_power_flow
 from synth.tcsc.control import hold_branch_flow
 from synth.tcsc.device import TcscZone, resonance_distance_deg, tcsc_reactance_pu
@@ -36,7 +37,6 @@ from verify import Check, Outcome, at_least, at_most
 from verify import plots as plotting
 
 LOAD_FACTORS = tuple(np.round(np.linspace(0.90, 1.10, 11), 4))   # +-10 % in 2 % steps
-VOLTAGE_BAND_PU = (0.94, 1.06)
 MISMATCH_BOUND_PU = 1e-8
 LOSS_AGREEMENT_MW = 1e-6
 FLOW_HOLD_MW = 1e-6
@@ -56,8 +56,8 @@ class RampStep:
     max_mismatch_pu: float
     vm_min_pu: float
     vm_max_pu: float
-    outside_band: int
-    outside_band_without_tcsc: int
+    outside_limits: int             # buses outside the case's [VMIN, VMAX]
+    outside_limits_without_tcsc: int
     vm_min_without_tcsc_pu: float
     vm_max_without_tcsc_pu: float
 
@@ -66,9 +66,20 @@ def _scaled_grid(grid: Grid, factor: float) -> Grid:
     return dataclasses.replace(grid, pd_pu=grid.pd_pu * factor, qd_pu=grid.qd_pu * factor)
 
 
-def _outside_band(vm: np.ndarray) -> int:
-    low, high = VOLTAGE_BAND_PU
-    return int(np.sum((vm < low - 1e-12) | (vm > high + 1e-12)))
+def _outside_limits(grid: Grid, vm: np.ndarray) -> int:
+    """How many in-service buses have |V| outside the case's own limits (VMIN, VMAX)."""
+    outside = (vm < grid.vmin_pu - 1e-12) | (vm > grid.vmax_pu + 1e-12)
+    return int(np.sum(outside & (grid.bus_type != ISOLATED)))
+
+
+def _limits_label(grid: Grid) -> str:
+    """The case's voltage limits in words: one band, or the band of most buses and the widest."""
+    pairs, counts = np.unique(np.stack([grid.vmin_pu, grid.vmax_pu], axis=1), axis=0, return_counts=True)
+    common = pairs[np.argmax(counts)]
+    if pairs.shape[0] == 1:
+        return f"{common[0]:g}-{common[1]:g} pu"
+    return (f"{common[0]:g}-{common[1]:g} pu at {counts.max()} of {grid.n_bus} buses, "
+            f"{grid.vmin_pu.min():g}-{grid.vmax_pu.max():g} pu at the widest")
 
 
 def _with_tcsc(grid: Grid, k: int, x_tcsc_pu: float, x_pu: np.ndarray | None = None) -> np.ndarray:
@@ -114,7 +125,7 @@ def load_ramp(grid: Grid, k: int, zone: TcscZone, x_l_pu: float, x_c_pu: float,
         vm = np.abs(v)
         steps.append(RampStep(float(factor), held, reachable, diagnosis, float(alpha), float(p_from),
                               (float(p_ends[0]), float(p_ends[1])), float(mismatch), float(vm.min()),
-                              float(vm.max()), _outside_band(vm), _outside_band(plain.vm_pu),
+                              float(vm.max()), _outside_limits(g, vm), _outside_limits(g, plain.vm_pu),
                               float(plain.vm_pu.min()), float(plain.vm_pu.max())))
         alpha_prev, v_prev = alpha, v
         if progress is not None:
@@ -225,19 +236,21 @@ def verify(artifact, scenario: dict, plots_dir: Path | None, progress=None) -> O
                           max(s.max_mismatch_pu for s in steps), MISMATCH_BOUND_PU))
     low = min(s.vm_min_pu for s in steps)
     high = max(s.vm_max_pu for s in steps)
-    worse = max(s.outside_band - s.outside_band_without_tcsc for s in steps)
-    checks.append(at_most(f"buses outside {VOLTAGE_BAND_PU[0]}-{VOLTAGE_BAND_PU[1]} pu with the TCSC minus "
-                          f"without (worst step; |V| with TCSC in [{low:.4f}, {high:.4f}] pu)", worse, 0))
+    worse = max(s.outside_limits - s.outside_limits_without_tcsc for s in steps)
+    checks.append(at_most(f"buses outside the case's voltage limits ({_limits_label(grid)}) with the TCSC "
+                          f"minus without (worst step; |V| with TCSC in [{low:.4f}, {high:.4f}] pu)", worse, 0))
     plots = []
     if plots_dir is not None:
-        plots.append(_plot(plots_dir, artifact, controller, zone, p_setpoint, steps))
+        plots.append(_plot(plots_dir, artifact, controller, zone, p_setpoint, steps, grid))
     return Outcome(checks, plots)
 
 
-def _plot(plots_dir: Path, artifact, controller: dict, zone, p_setpoint: float, steps: list[RampStep]) -> Path:
+def _plot(plots_dir: Path, artifact, controller: dict, zone, p_setpoint: float, steps: list[RampStep],
+          grid: Grid) -> Path:
     """Three panels over the load ramp (load in % of the case on the x axis): the firing angle in
     its zone, the controlled branch's flow against its setpoint and the zone's reachable band, and
-    the extreme bus voltages with and without the TCSC against the 0.94-1.06 pu band."""
+    the extreme bus voltages with and without the TCSC against the case's voltage limits (the
+    band of most buses)."""
     lam = [100 * s.load_factor for s in steps]
     branch = f"{controller['from_bus']}-{controller['to_bus']}"
     fig, axes = plotting.figure(3, size=(7.5, 8.5), sharex=True)
@@ -261,9 +274,10 @@ def _plot(plots_dir: Path, artifact, controller: dict, zone, p_setpoint: float, 
     ax.plot(lam, [s.vm_max_pu for s in steps], "o-", color="tab:red", label="max |V| with TCSC (pu)")
     ax.plot(lam, [s.vm_min_without_tcsc_pu for s in steps], "x:", color="tab:blue", label="min |V| without (pu)")
     ax.plot(lam, [s.vm_max_without_tcsc_pu for s in steps], "x:", color="tab:red", label="max |V| without (pu)")
-    for i, bound in enumerate(VOLTAGE_BAND_PU):
+    pairs, counts = np.unique(np.stack([grid.vmin_pu, grid.vmax_pu], axis=1), axis=0, return_counts=True)
+    for i, bound in enumerate(pairs[np.argmax(counts)]):
         ax.axhline(bound, color="grey", ls="--",
-                   label=f"band {VOLTAGE_BAND_PU[0]}-{VOLTAGE_BAND_PU[1]} pu" if i == 0 else None)
+                   label=f"voltage limits {_limits_label(grid)}" if i == 0 else None)
     ax.set_ylabel("bus voltage |V| (pu)")
     ax.set_xlabel("load (% of the case's P and Q)")
     ax.set_title("voltage extremes")

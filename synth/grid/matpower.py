@@ -39,8 +39,9 @@ BUS_COLUMNS = 13
 GEN_COLUMNS = 10
 BRANCH_COLUMNS = 11
 
-# Column indices (0-based) of the entries the power flow uses; names as in MATPOWER's idx_*.m.
-BUS_I, BUS_TYPE, PD, QD, GS, BS, BUS_AREA, VM, VA, BASE_KV = range(10)
+# Column indices (0-based) of the entries the power flow uses, and the bus voltage limits the
+# verification holds a placement to; names as in MATPOWER's idx_*.m.
+BUS_I, BUS_TYPE, PD, QD, GS, BS, BUS_AREA, VM, VA, BASE_KV, ZONE, VMAX, VMIN = range(13)
 GEN_BUS, PG, QG, QMAX, QMIN, VG, MBASE, GEN_STATUS, PMAX, PMIN = range(10)
 F_BUS, T_BUS, BR_R, BR_X, BR_B, RATE_A, RATE_B, RATE_C, TAP, SHIFT, BR_STATUS = range(11)
 
@@ -224,7 +225,8 @@ def _is_number(token: str) -> bool:
 
 
 def _check_consistency(bus: np.ndarray, gen: np.ndarray, branch: np.ndarray, source: str) -> None:
-    """Bus numbers unique integers, bus types 1-4, every gen/branch on an existing bus."""
+    """Bus numbers unique integers, bus types 1-4, voltage limits 0 < VMIN <= VMAX, every
+    gen/branch on an existing bus."""
     bus_ids = bus[:, BUS_I]
     if np.any(bus_ids != np.round(bus_ids)) or np.any(bus_ids <= 0):
         row = int(np.flatnonzero((bus_ids != np.round(bus_ids)) | (bus_ids <= 0))[0])
@@ -240,6 +242,12 @@ def _check_consistency(bus: np.ndarray, gen: np.ndarray, branch: np.ndarray, sou
         row = int(bad_type[0])
         raise SpecError(f"bus[{row + 1}]", f"{source}: bus type {types[row]} is not 1 (PQ), 2 (PV), "
                                            f"3 (slack) or 4 (isolated)")
+    vmin, vmax = bus[:, VMIN], bus[:, VMAX]
+    bad_limits = np.flatnonzero(~(np.isfinite(vmin) & np.isfinite(vmax) & (vmin > 0) & (vmin <= vmax)))
+    if bad_limits.size:
+        row = int(bad_limits[0])
+        raise SpecError(f"bus[{row + 1}]", f"{source}: voltage limits VMIN = {vmin[row]:g}, VMAX = "
+                                           f"{vmax[row]:g} pu are not finite with 0 < VMIN <= VMAX")
     known = set(bus_ids.astype(int).tolist())
     for field, matrix, columns in (("gen", gen, (GEN_BUS,)), ("branch", branch, (F_BUS, T_BUS))):
         for column in columns:

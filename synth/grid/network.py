@@ -33,7 +33,8 @@ class Grid:
     service); branch arrays per branch (`tap` is the off-nominal ratio with MATPOWER's 0 already
     replaced by 1, on the from side; `shift_rad` the phase shift). `ref, pv, pq` are MATPOWER's
     bus classification: the buses whose angle is fixed, whose |V| is fixed, whose P and Q are
-    fixed.
+    fixed. `vmin_pu, vmax_pu` are the case's voltage limits per bus (MATPOWER's VMIN, VMAX): the
+    power flow does not use them; the verification holds bus voltages to them.
     """
     base_mva: float
     bus_ids: np.ndarray
@@ -44,6 +45,8 @@ class Grid:
     bs_pu: np.ndarray
     vm0_pu: np.ndarray
     va0_rad: np.ndarray
+    vmin_pu: np.ndarray
+    vmax_pu: np.ndarray
     gen_bus: np.ndarray
     pg_pu: np.ndarray
     qg_pu: np.ndarray
@@ -180,6 +183,8 @@ def grid_from_case(case: mp.MatpowerCase) -> Grid:
         bs_pu=bus[:, mp.BS] / base,
         vm0_pu=bus[:, mp.VM].copy(),
         va0_rad=np.deg2rad(bus[:, mp.VA]),
+        vmin_pu=bus[:, mp.VMIN].copy(),
+        vmax_pu=bus[:, mp.VMAX].copy(),
         gen_bus=gen_bus,
         pg_pu=gen[:, mp.PG] / base,
         qg_pu=gen[:, mp.QG] / base,

@@ -14,9 +14,9 @@
    it then saturates at the zone limit nearest the setpoint) where it is not, with alpha always
    inside its zone and away from resonance. Bus voltages are held to the case's own limits
    (MATPOWER's VMIN, VMAX per bus: 0.94-1.06 pu on the IEEE cases, 0.9-1.1 pu and wider on
-   PEGASE's): the TCSC must not put more buses outside them than the uncompensated grid has. With several devices the first one controls its
-   branch's flow and the others stay at their certified angles; the ramp's power flows are
-   without Q limits (the flow controller has none).
+   PEGASE's): the TCSC must not put more buses outside them than the uncompensated grid has.
+   With several devices the first one controls its branch's flow and the others stay at their
+   certified angles; the ramp's power flows are without Q limits (the flow controller has none).
 """
 from __future__ import annotations
 

@@ -598,6 +598,32 @@ def test_verify_holds_bus_voltages_to_the_case_limits(artifact, monkeypatch):
     assert not failed.passed and failed.value >= 1
 
 
+def test_pegase_1354_placement_from_the_command_line_is_the_exhaustive_one_and_verifies(tmp_path):
+    """`synth solve lakdja-ieee57-tcsc --set '{"case": "case1354pegase"}' --jobs 2`: screened,
+    each zone's best pair is the exhaustive run's (`python -m bench.bench_tcsc --scale`:
+    933-3975 at 180 deg, 1662.4179 MW; 3486-4679 at 113.3 deg, 1662.4263 MW), and `synth verify`
+    passes it, the ramp's voltages held to PEGASE's own limits (0.9-1.1 pu at most buses)."""
+    from synth.artifact import load
+    from synth.cli import main
+    from verify import verify_artifact
+
+    out = tmp_path / "pegase.json"
+    assert main(["solve", "lakdja-ieee57-tcsc", "--set", json.dumps({"case": "case1354pegase"}),
+                 "--jobs", "2", "--out", str(out)]) == 0
+    artifact = load(out)
+    assert artifact.status == "optimal"
+    best = artifact.certificate["best_per_zone"]
+    assert (best["capacitive"]["from_bus"], best["capacitive"]["to_bus"]) == (933, 3975)
+    assert best["capacitive"]["alpha_deg"] == 180.0
+    assert best["capacitive"]["losses_mw"] == pytest.approx(1662.4179, abs=1e-4)
+    assert (best["inductive"]["from_bus"], best["inductive"]["to_bus"]) == (3486, 4679)
+    assert best["inductive"]["alpha_deg"] == pytest.approx(113.3, abs=0.05)
+    assert best["inductive"]["losses_mw"] == pytest.approx(1662.4263, abs=1e-4)
+    assert artifact.certificate["placement_method"] == "screened"
+    report = verify_artifact(artifact)
+    assert report.passed, [c.name for c in report.checks if not c.passed]
+
+
 def test_spec_with_several_devices_and_listed_candidates():
     from problems.catalog import solve
 

@@ -225,7 +225,7 @@ def _is_number(token: str) -> bool:
 
 
 def _check_consistency(bus: np.ndarray, gen: np.ndarray, branch: np.ndarray, source: str) -> None:
-    """Bus numbers unique integers, bus types 1-4, voltage limits 0 < VMIN <= VMAX, every
+    """Bus numbers unique integers, bus types 1-4, voltage limits 0 <= VMIN <= VMAX, every
     gen/branch on an existing bus."""
     bus_ids = bus[:, BUS_I]
     if np.any(bus_ids != np.round(bus_ids)) or np.any(bus_ids <= 0):
@@ -243,11 +243,11 @@ def _check_consistency(bus: np.ndarray, gen: np.ndarray, branch: np.ndarray, sou
         raise SpecError(f"bus[{row + 1}]", f"{source}: bus type {types[row]} is not 1 (PQ), 2 (PV), "
                                            f"3 (slack) or 4 (isolated)")
     vmin, vmax = bus[:, VMIN], bus[:, VMAX]
-    bad_limits = np.flatnonzero(~(np.isfinite(vmin) & np.isfinite(vmax) & (vmin > 0) & (vmin <= vmax)))
+    bad_limits = np.flatnonzero(~(np.isfinite(vmin) & np.isfinite(vmax) & (vmin >= 0) & (vmin <= vmax)))
     if bad_limits.size:
         row = int(bad_limits[0])
         raise SpecError(f"bus[{row + 1}]", f"{source}: voltage limits VMIN = {vmin[row]:g}, VMAX = "
-                                           f"{vmax[row]:g} pu are not finite with 0 < VMIN <= VMAX")
+                                           f"{vmax[row]:g} pu are not finite with 0 <= VMIN <= VMAX")
     known = set(bus_ids.astype(int).tolist())
     for field, matrix, columns in (("gen", gen, (GEN_BUS,)), ("branch", branch, (F_BUS, T_BUS))):
         for column in columns:

@@ -316,6 +316,34 @@ def test_dsbus_dv_and_jacobian_match_pypower_and_finite_differences():
         np.testing.assert_allclose(jac[:, column].toarray().ravel(), numeric, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["case300", "case2869pegase"])
+def test_jacobian_pattern_assembles_j_in_csr_and_csc_for_every_classification(name):
+    """The pattern's CSR and CSC orders (two O(nnz) sorts, not lexsort) assemble exactly the
+    blocks [Re dS/dtheta, Re dS/d|V|; Im dS/dtheta, Im dS/d|V|] of dsbus_dv sliced by scipy,
+    for the case's classification and for ones with PV buses turned PQ, as Q limits do."""
+    from synth.grid.jacobian import _jacobian_pattern, sorted_csr
+    grid = grid_from_case(load_case(name))
+    ybus = sorted_csr(build_admittance(grid).ybus)
+    rng = np.random.default_rng(3)
+    v = (1 + 0.05 * rng.standard_normal(grid.n_bus)) * np.exp(1j * 0.2 * rng.standard_normal(grid.n_bus))
+    d_va, d_vm = dsbus_dv(ybus, v)
+    for turned in (0, 1, grid.pv.size // 3):
+        moved = rng.choice(grid.pv, size=turned, replace=False)
+        pv, pq = np.setdiff1d(grid.pv, moved), np.sort(np.r_[grid.pq, moved])
+        pvpq = np.r_[pv, pq]
+        expected = sp.bmat([[d_va[pvpq][:, pvpq].real, d_vm[pvpq][:, pq].real],
+                            [d_va[pq][:, pvpq].imag, d_vm[pq][:, pq].imag]], format="csr")
+        expected.sort_indices()
+        pattern = _jacobian_pattern(ybus, pvpq, pq)
+        csr = pattern.matrix(ybus, v)
+        assert csr.has_sorted_indices
+        assert np.array_equal(csr.indptr, expected.indptr) and np.array_equal(csr.indices, expected.indices)
+        assert np.array_equal(csr.data, expected.data)
+        csc = sp.csc_matrix((pattern.values(ybus, v, pattern.source_csc), pattern.j_rows[pattern.csc_order],
+                             pattern.csc_indptr), shape=csr.shape)
+        assert csc.has_sorted_indices and (csc != csr).nnz == 0
+
+
 @pytest.mark.parametrize("name", ["case57", "case300"])
 def test_kept_jacobian_is_the_refined_lu_of_the_last_step_and_solves_like_a_fresh_one(name):
     """`keep_jacobian=True` returns the LU of the last Newton step refined against J at the

@@ -132,12 +132,20 @@ class _JacobianPattern:
         self.j22 = np.flatnonzero((rq >= 0) & (cq >= 0))
         self.j_rows = np.r_[rp[self.j11], rp[self.j12], offset + rq[self.j21], offset + rq[self.j22]]
         self.j_cols = np.r_[cp[self.j11], offset + cq[self.j12], cp[self.j21], offset + cq[self.j22]]
-        self.order = np.lexsort((self.j_cols, self.j_rows))
+        # CSR order: by (row, column), as one stable argsort of the combined key (every (row,
+        # column) occurs once, so the order is unique): about a tenth of np.lexsort's time on
+        # these nearly sorted keys, which matters where Q limits make a pattern per switching
+        self.order = np.argsort(self.j_rows.astype(np.int64) * self.size + self.j_cols, kind="stable")
         self.indices = self.j_cols[self.order].astype(np.int32)
         counts = np.bincount(self.j_rows, minlength=self.size)
         self.indptr = np.r_[0, np.cumsum(counts)].astype(np.int32)
         self.pvpq, self.pq = pvpq, pq
-        self.csc_order = np.lexsort((self.j_rows, self.j_cols))
+        # CSC order: scipy's CSR -> CSC conversion is a counting sort by column that keeps the
+        # rows ascending; carrying each entry's CSR position through it gives the order in O(nnz)
+        # (an argsort of the column-major key takes six times as long: it is far from sorted)
+        positions = sp.csr_matrix((np.arange(self.order.size, dtype=np.int64), self.indices, self.indptr),
+                                  shape=(self.size, self.size))
+        self.csc_order = self.order[positions.tocsc().data]
         # where each Jacobian entry sits in [d_va, d_vm] viewed as interleaved (re, im) floats:
         # J11 = Re d_va, J12 = Re d_vm, J21 = Im d_va, J22 = Im d_vm; one gather per order
         nnz = ybus.nnz

@@ -527,6 +527,8 @@ def _case_text(replace_from: str, replace_to: str) -> str:
      "\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t1.2;", "bus[1]", "voltage limits"),
     ("\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t0.94;",
      "\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t-0.1;", "bus[1]", "voltage limits"),
+    ("\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\t1.06\t0.94;",
+     "\t1\t3\t0\t0\t0\t0\t1\t1.06\t0\t0\t1\tInf\t0.94;", "bus[1]", "voltage limits"),
 ])
 def test_reader_rejects_malformed_files_naming_the_row(tmp_path, old, new, field, reason):
     path = tmp_path / "broken.m"

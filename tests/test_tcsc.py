@@ -598,6 +598,32 @@ def test_verify_holds_bus_voltages_to_the_case_limits(artifact, monkeypatch):
     assert not failed.passed and failed.value >= 1
 
 
+def test_the_voltage_count_uses_both_limits_per_bus_and_skips_isolated_buses(grid57):
+    """`_outside_limits`: below VMIN and above VMAX both count, each bus against its own limits;
+    an isolated bus (type 4, out of the power flow) never counts, and the label names the band
+    of the in-service buses."""
+    import dataclasses
+    from synth.grid.network import ISOLATED
+    from verify.tcsc import _outside_limits, _voltage_limits
+
+    vm = np.full(grid57.n_bus, 1.0)
+    vm[[3, 7, 11]] = 0.93, 1.07, 0.96            # below, above, inside 0.94-1.06
+    assert _outside_limits(grid57, vm) == 2
+    vmin = grid57.vmin_pu.copy()
+    vmin[11] = 0.97                              # bus 12's own, tighter, VMIN
+    assert _outside_limits(dataclasses.replace(grid57, vmin_pu=vmin), vm) == 3
+    bus_type = grid57.bus_type.copy()
+    bus_type[7] = ISOLATED
+    assert _outside_limits(dataclasses.replace(grid57, bus_type=bus_type), vm) == 1
+    assert _voltage_limits(grid57) == ((0.94, 1.06), "0.94-1.06 pu")
+    vmax = grid57.vmax_pu.copy()
+    vmax[0] = 1.1
+    assert _voltage_limits(dataclasses.replace(grid57, vmax_pu=vmax))[1] == \
+        "0.94-1.06 pu at 56 of 57 buses, 0.94-1.1 pu at the widest"
+    assert _voltage_limits(dataclasses.replace(grid57, vmax_pu=vmax, bus_type=np.where(
+        np.arange(grid57.n_bus) == 0, ISOLATED, grid57.bus_type)))[1] == "0.94-1.06 pu"
+
+
 def test_pegase_1354_placement_from_the_command_line_is_the_exhaustive_one_and_verifies(tmp_path):
     """`synth solve lakdja-ieee57-tcsc --set '{"case": "case1354pegase"}' --jobs 2`: screened,
     each zone's best pair is the exhaustive run's (`python -m bench.bench_tcsc --scale`:

@@ -72,14 +72,17 @@ def _outside_limits(grid: Grid, vm: np.ndarray) -> int:
     return int(np.sum(outside & (grid.bus_type != ISOLATED)))
 
 
-def _limits_label(grid: Grid) -> str:
-    """The case's voltage limits in words: one band, or the band of most buses and the widest."""
-    pairs, counts = np.unique(np.stack([grid.vmin_pu, grid.vmax_pu], axis=1), axis=0, return_counts=True)
-    common = pairs[np.argmax(counts)]
+def _voltage_limits(grid: Grid) -> tuple[tuple[float, float], str]:
+    """The (VMIN, VMAX) band most in-service buses have, and the case's limits in words: that
+    band alone, or with how many buses have it and the widest limits of any bus."""
+    live = grid.bus_type != ISOLATED
+    vmin, vmax = grid.vmin_pu[live], grid.vmax_pu[live]
+    pairs, counts = np.unique(np.stack([vmin, vmax], axis=1), axis=0, return_counts=True)
+    common = (float(pairs[np.argmax(counts)][0]), float(pairs[np.argmax(counts)][1]))
     if pairs.shape[0] == 1:
-        return f"{common[0]:g}-{common[1]:g} pu"
-    return (f"{common[0]:g}-{common[1]:g} pu at {counts.max()} of {grid.n_bus} buses, "
-            f"{grid.vmin_pu.min():g}-{grid.vmax_pu.max():g} pu at the widest")
+        return common, f"{common[0]:g}-{common[1]:g} pu"
+    return common, (f"{common[0]:g}-{common[1]:g} pu at {counts.max()} of {vmin.size} buses, "
+                    f"{vmin.min():g}-{vmax.max():g} pu at the widest")
 
 
 def _with_tcsc(grid: Grid, k: int, x_tcsc_pu: float, x_pu: np.ndarray | None = None) -> np.ndarray:
@@ -237,7 +240,7 @@ def verify(artifact, scenario: dict, plots_dir: Path | None, progress=None) -> O
     low = min(s.vm_min_pu for s in steps)
     high = max(s.vm_max_pu for s in steps)
     worse = max(s.outside_limits - s.outside_limits_without_tcsc for s in steps)
-    checks.append(at_most(f"buses outside the case's voltage limits ({_limits_label(grid)}) with the TCSC "
+    checks.append(at_most(f"buses outside the case's voltage limits ({_voltage_limits(grid)[1]}) with the TCSC "
                           f"minus without (worst step; |V| with TCSC in [{low:.4f}, {high:.4f}] pu)", worse, 0))
     plots = []
     if plots_dir is not None:
@@ -274,10 +277,9 @@ def _plot(plots_dir: Path, artifact, controller: dict, zone, p_setpoint: float, 
     ax.plot(lam, [s.vm_max_pu for s in steps], "o-", color="tab:red", label="max |V| with TCSC (pu)")
     ax.plot(lam, [s.vm_min_without_tcsc_pu for s in steps], "x:", color="tab:blue", label="min |V| without (pu)")
     ax.plot(lam, [s.vm_max_without_tcsc_pu for s in steps], "x:", color="tab:red", label="max |V| without (pu)")
-    pairs, counts = np.unique(np.stack([grid.vmin_pu, grid.vmax_pu], axis=1), axis=0, return_counts=True)
-    for i, bound in enumerate(pairs[np.argmax(counts)]):
-        ax.axhline(bound, color="grey", ls="--",
-                   label=f"voltage limits {_limits_label(grid)}" if i == 0 else None)
+    band, words = _voltage_limits(grid)
+    for i, bound in enumerate(band):
+        ax.axhline(bound, color="grey", ls="--", label=f"voltage limits {words}" if i == 0 else None)
     ax.set_ylabel("bus voltage |V| (pu)")
     ax.set_xlabel("load (% of the case's P and Q)")
     ax.set_title("voltage extremes")

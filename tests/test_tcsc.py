@@ -593,7 +593,8 @@ def test_verify_holds_bus_voltages_to_the_case_limits(artifact, monkeypatch):
         report = verify_artifact(Artifact.from_dict(data))
         return [c for c in report.checks if "voltage limits" in c.name][0]
 
-    assert check_with(1.5).passed and check_with(1.5).value == 0
+    wide = check_with(1.5)
+    assert wide.passed and wide.value == 0
     failed = check_with(0.5 * (vm_with[bus] + vm_without[bus]))
     assert not failed.passed and failed.value >= 1
 
